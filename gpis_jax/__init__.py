@@ -1,0 +1,1 @@
+"""GPIS object model: kernels, fit/predict with derivatives, objects and surface sampling."""

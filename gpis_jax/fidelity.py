@@ -1,0 +1,95 @@
+"""How well a fitted GPIS reproduces its object: held-out errors, zero level set, a Fig. 2 picture.
+
+Errors are measured at held-out surface samples of the true object (not the training points):
+``|l|`` (dimensionless GP value; 0 on a perfect fit), its first-order distance equivalent
+``|l| / |dl/dp|`` in millimetres of world units, and the angle between the GPIS normal and the
+true outward normal in degrees.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import trimesh
+
+from . import gpis as gp
+from .samples import SurfaceSamples
+
+
+def _batched(function, points, chunk=4096):
+    evaluate = jax.jit(jax.vmap(function))
+    outputs = [jax.tree_util.tree_map(np.asarray, evaluate(jnp.asarray(points[i:i + chunk])))
+               for i in range(0, len(points), chunk)]
+    return jax.tree_util.tree_map(lambda *parts: np.concatenate(parts), *outputs)
+
+
+def fidelity(model: gp.GPIS, held_out: SurfaceSamples) -> dict:
+    """Error statistics of ``model`` at held-out surface samples (world units: metres -> mm)."""
+    points = np.asarray(held_out.points, dtype=np.asarray(model.centre).dtype)
+    derivatives = _batched(lambda p: gp.surface_derivatives(model, p), points)
+    value = np.abs(derivatives.l)
+    distance_mm = 1e3 * value / np.maximum(np.linalg.norm(derivatives.dl_dp, axis=1), 1e-12)
+    cosine = np.clip(np.sum(derivatives.normal * held_out.normals, axis=1), -1.0, 1.0)
+    angle = np.degrees(np.arccos(cosine))
+    return {
+        "held_out_points": int(len(points)),
+        "abs_l_mean": float(value.mean()), "abs_l_max": float(value.max()),
+        "distance_mm_mean": float(distance_mm.mean()), "distance_mm_max": float(distance_mm.max()),
+        "normal_error_deg_mean": float(angle.mean()), "normal_error_deg_max": float(angle.max()),
+    }
+
+
+def zero_level_mesh(model: gp.GPIS, resolution: int = 64, padding: float = 0.15) -> trimesh.Trimesh:
+    """The GPIS zero level set (marching cubes on a grid around the training surface), metres."""
+    from skimage.measure import marching_cubes
+
+    train = np.asarray(model.train_x)[:-15]  # surface samples only (normalised)
+    low, high = train.min(0) - padding, train.max(0) + padding
+    axes = [np.linspace(low[i], high[i], resolution) for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    world = grid * float(model.scale) + np.asarray(model.centre)
+    values = _batched(lambda p: gp.value(model, p), world.astype(np.asarray(model.centre).dtype))
+    volume = values.reshape(resolution, resolution, resolution)
+    if not (volume.min() < 0 < volume.max()):
+        raise ValueError("the GPIS has no zero crossing in its bounding box")
+    spacing = [(high[i] - low[i]) / (resolution - 1) for i in range(3)]
+    vertices, faces, _, _ = marching_cubes(volume, level=0.0, spacing=spacing)
+    vertices = (vertices + low) * float(model.scale) + np.asarray(model.centre)
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=True)
+    mesh.fix_normals()
+    return mesh
+
+
+def fidelity_figure(object_mesh, zero_mesh, samples: SurfaceSamples, title: str = ""):
+    """Fig. 2-like picture: the object mesh and the GPIS zero level side by side, training points marked."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    figure = plt.figure(figsize=(10, 5))
+    meshes = [("object", object_mesh, "#b0b0b0"), ("GPIS zero level", zero_mesh, "#40c0d0")]
+    points = np.asarray(samples.points)
+    extent = np.ptp(points, axis=0).max() * 0.65
+    middle = points.mean(0)
+    for index, (name, mesh, colour) in enumerate(meshes, start=1):
+        ax = figure.add_subplot(1, 2, index, projection="3d")
+        if mesh is not None and len(mesh.faces):
+            faces = mesh.vertices[mesh.faces]
+            light = np.clip(mesh.face_normals @ np.array([0.3, -0.5, 0.8]), 0.15, 1.0)
+            base = np.array(matplotlib.colors.to_rgb(colour))
+            ax.add_collection3d(Poly3DCollection(faces, facecolors=light[:, None] * base, edgecolor="none", alpha=0.9))
+        else:
+            ax.text(*middle, "(point cloud: no mesh)")
+        ax.scatter(*points.T, color="red", s=12, depthshade=False)
+        for axis, centre in zip("xyz", middle):
+            getattr(ax, f"set_{axis}lim")(centre - extent, centre + extent)
+        ax.set_box_aspect((1, 1, 1))
+        ax.set_title(name)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_zlabel("z (m)")
+    figure.suptitle(title)
+    return figure

@@ -1,0 +1,88 @@
+"""Writing result files: atomically (temp file + rename), never silently over an existing result."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from gpis_jax.errors import ResultExistsError
+
+
+def check_writable(out_dir: str | Path, names, force: bool) -> Path:
+    """Create ``out_dir`` if needed; refuse (ResultExistsError) if any of ``names`` exists there
+    unless ``force``. Call this BEFORE doing the work, so a refusal costs nothing."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ResultExistsError(f"--out {out} exists and is not a directory")
+    existing = [name for name in names if (out / name).exists()]
+    if existing and not force:
+        raise ResultExistsError(
+            f"{out} already holds {', '.join(existing)}; pass --force to overwrite, or choose another --out"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(handle, "wb") as file:
+            file.write(data)
+        os.replace(temp, path)
+    except BaseException:
+        if os.path.exists(temp):
+            os.unlink(temp)
+        raise
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        value = float(value)
+        return value if np.isfinite(value) else None
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def json_bytes(payload: dict) -> bytes:
+    """JSON text of ``payload`` (numpy values converted, non-finite floats as null)."""
+    return (json.dumps(_jsonable(payload), indent=2, sort_keys=False) + "\n").encode()
+
+
+def npz_bytes(arrays: dict) -> bytes:
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    return buffer.getvalue()
+
+
+def figure_bytes(figure) -> bytes:
+    import matplotlib.pyplot as plt
+
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=120, bbox_inches="tight")
+    plt.close(figure)
+    return buffer.getvalue()
+
+
+def write_all(out_dir: Path, files: dict[str, bytes]) -> list[Path]:
+    """Write every ``name -> bytes`` atomically; all are prepared first, so nothing is half-written."""
+    paths = []
+    for name, data in files.items():
+        path = Path(out_dir) / name
+        _atomic_bytes(path, data)
+        paths.append(path)
+    return paths

@@ -1,0 +1,324 @@
+"""The Gaussian process implicit surface: fit (Sec. III-B2), predict (Eq. 5-6), derivatives (Eq. 24-37).
+
+Frames and units. The GP works in *normalised* object coordinates ``x = (p - centre) / scale``
+(Eq. 9), with ``centre`` the mean of the surface samples and ``scale = p_max`` the largest pairwise
+distance between them (metres). World points ``p`` are in metres. The implicit value ``l`` is
+dimensionless (about -1 at the centre, 0 on the surface, +1 on the unit sphere of normalised space);
+the normal output ``n`` is the GP's estimate of the gradient ``dl/dx``; its direction is the outward
+surface normal, identical in normalised and world frames (the map is a uniform scaling).
+
+Training data (Eq. 10-12): the m surface samples with ``y = [0, n_i]``; one interior sample at the
+centre with ``y = [-1, 0, 0, 0]`` (Eq. 11); 14 exterior samples spread evenly (a Fibonacci lattice)
+on the unit sphere with ``y = [1, r_i]`` (Eq. 12). ``psi`` of the thin-plate kernel is the largest
+pairwise distance of *all* training inputs, the extra samples included (Appendix A: "the training
+inputs X").
+
+The Gram matrix. With the gradient blocks, the paper's kernel gives a symmetric but indefinite
+``K + sigma^2 I`` (Cholesky fails), so the fit uses an LU factorisation (partial pivoting, float64 on
+the host, whatever precision the caller computes in later) and reports the condition number. A
+consequence: Eq. 6 is not a calibrated posterior variance for this kernel and can come out negative;
+:func:`variance` clamps it at zero and flags it. Choose ``kernel = "rbf"`` for a positive-definite
+kernel with a proper posterior variance.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+import numpy as np
+import scipy.linalg
+import scipy.spatial
+
+from .config import require
+from .errors import PointCloudError
+from .kernels import RBF, ThinPlate, block_kernel, thin_plate_blocks_dx_closed_form
+from .safe_math import safe_normalize
+from .samples import SurfaceSamples, validate_samples
+
+NUM_EXTERIOR_SAMPLES = 14  # Eq. 12
+
+
+@dataclasses.dataclass(frozen=True)
+class GPISConfig:
+    """Fitting options (section ``[gpis]`` of the config)."""
+
+    num_samples: int = 60  # surface points sampled from a mesh (Sec. III-B2)
+    noise_variance: float = 1e-4  # sigma^2 of Eq. 5-6, added to the Gram diagonal
+    kernel: str = "thin_plate"  # "thin_plate" (the paper's Eq. 41) or "rbf" (positive definite)
+    rbf_length: float = 0.35  # RBF length scale, normalised units (object diameter = 1)
+    rbf_amplitude: float = 1.0  # RBF prior variance of l
+    duplicate_tol: float = 1e-4  # points closer than this fraction of p_max are merged
+    min_points: int = 10  # fewer surface points than this is an error
+    sample_seed: int = 0  # seed of the surface sampling
+
+    def validate(self, section: str = "gpis") -> None:
+        require(self.kernel in ("thin_plate", "rbf"), section, f"kernel must be 'thin_plate' or 'rbf', got {self.kernel!r}")
+        require(self.num_samples >= self.min_points, section, "num_samples must be >= min_points")
+        require(self.min_points >= 4, section, "min_points must be >= 4")
+        require(self.noise_variance >= 0, section, "noise_variance must be >= 0")
+        require(self.rbf_length > 0 and self.rbf_amplitude > 0, section, "rbf_length and rbf_amplitude must be > 0")
+        require(0 <= self.duplicate_tol < 0.5, section, "duplicate_tol must be in [0, 0.5)")
+
+
+class GPIS(NamedTuple):
+    """A fitted GPIS: an immutable pytree (jit it, stack several of equal size and vmap them).
+
+    kernel: ``ThinPlate`` or ``RBF`` (a pytree).  train_x: (N, 3) normalised training inputs,
+    N = m + 15.  weights: (4N,) ``[K + sigma^2 I]^-1 Y`` (Eq. 5).  lu, pivots: the LU factors of
+    ``K + sigma^2 I`` for Eq. 6.  centre: (3,) metres.  scale: () p_max in metres (Eq. 9).
+    """
+
+    kernel: ThinPlate | RBF
+    train_x: jax.Array
+    weights: jax.Array
+    lu: jax.Array
+    pivots: jax.Array
+    centre: jax.Array
+    scale: jax.Array
+
+    def astype(self, dtype) -> "GPIS":
+        """The same model with float leaves cast to ``dtype`` (e.g. ``jnp.float32`` for speed)."""
+        def cast(leaf):
+            leaf = jnp.asarray(leaf)
+            return leaf.astype(dtype) if jnp.issubdtype(leaf.dtype, jnp.floating) else leaf
+        return jax.tree_util.tree_map(cast, self)
+
+
+@dataclasses.dataclass(frozen=True)
+class FitReport:
+    """Host-side facts about a fit (JSON-friendly)."""
+
+    num_surface: int
+    num_training: int
+    dropped_duplicates: int
+    psi: float
+    p_max: float
+    condition_number: float
+    min_eigenvalue: float
+    max_eigenvalue: float
+    kernel: str
+    noise_variance: float
+    train_value_rmse: float
+    train_normal_rmse: float
+
+
+def exterior_directions(count: int = NUM_EXTERIOR_SAMPLES) -> np.ndarray:
+    """``count`` unit vectors spread evenly on the sphere (Fibonacci lattice), (count, 3)."""
+    i = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * i / count
+    azimuth = np.pi * (1.0 + 5.0**0.5) * i
+    radius = np.sqrt(1.0 - z * z)
+    return np.stack([radius * np.cos(azimuth), radius * np.sin(azimuth), z], axis=1)
+
+
+@contextlib.contextmanager
+def _float64():
+    """Run JAX in float64 inside the block (fit-time linear algebra), whatever the global setting."""
+    scope = getattr(jax, "enable_x64", None)
+    if scope is None:  # older jax
+        from jax.experimental import enable_x64 as scope  # type: ignore
+    with scope(True):
+        yield
+
+
+def _gram(kernel, x):
+    """``K(X, X)`` of Eq. 38: (4N, 4N), sample-major blocks ``[l, n]`` per sample."""
+    blocks = jax.vmap(lambda a: jax.vmap(lambda b: block_kernel(kernel, a, b))(x))(x)  # (N, N, 4, 4)
+    n = x.shape[0]
+    return blocks.transpose(0, 2, 1, 3).reshape(4 * n, 4 * n)
+
+
+def training_set(samples: SurfaceSamples):
+    """Normalise (Eq. 9) and add the interior (Eq. 11) and exterior (Eq. 12) samples.
+
+    Returns ``(x (N,3), y (N,4), centre (3,), p_max)``, float64 numpy.
+    """
+    points = np.asarray(samples.points, dtype=np.float64)
+    centre = points.mean(axis=0)
+    p_max = float(scipy.spatial.distance.pdist(points).max())
+    x_surface = (points - centre) / p_max
+    y_surface = np.concatenate([np.zeros((len(points), 1)), samples.normals], axis=1)
+    outside = exterior_directions()
+    x = np.concatenate([x_surface, np.zeros((1, 3)), outside])
+    y = np.concatenate(
+        [y_surface, np.array([[-1.0, 0.0, 0.0, 0.0]]), np.concatenate([np.ones((len(outside), 1)), outside], 1)]
+    )
+    return x, y, centre, p_max
+
+
+def make_kernel(config: GPISConfig, x: np.ndarray):
+    """The configured kernel for training inputs ``x``; ``psi`` = largest pairwise distance of ``x``."""
+    if config.kernel == "rbf":
+        return RBF(length=np.float64(config.rbf_length), amplitude=np.float64(config.rbf_amplitude))
+    return ThinPlate(psi=np.float64(scipy.spatial.distance.pdist(x).max()))
+
+
+def fit(points, normals, config: GPISConfig = GPISConfig(), where: str = "point cloud"):
+    """Fit a GPIS to surface samples (metres, outward normals): returns ``(GPIS, FitReport)``.
+
+    Validates the input on the host first (shapes, NaN/inf, zero normals, duplicates, too few
+    points: :class:`~gpis_jax.errors.PointCloudError`), then factors ``K + sigma^2 I`` once with LU in
+    float64. The returned model holds float64 arrays; call ``.astype(jnp.float32)`` for speed.
+    """
+    samples, info = validate_samples(
+        points, normals, min_points=config.min_points, duplicate_tol=config.duplicate_tol, where=where
+    )
+    x, y, centre, p_max = training_set(samples)
+    with _float64():
+        kernel = make_kernel(config, x)
+        gram = np.asarray(jax.jit(_gram)(jax.tree_util.tree_map(jnp.asarray, kernel), jnp.asarray(x)))
+    system = gram + config.noise_variance * np.eye(len(gram))
+    eigenvalues = np.linalg.eigvalsh(0.5 * (system + system.T))
+    condition = float(np.abs(eigenvalues).max() / max(np.abs(eigenvalues).min(), 1e-300))
+    if not np.isfinite(condition) or condition > 1e14:
+        raise PointCloudError(
+            f"{where}: the GPIS Gram matrix is singular (condition number {condition:.3g}); "
+            "the points are degenerate (nearly coplanar duplicates?) or noise_variance is too small"
+        )
+    lu, pivots = scipy.linalg.lu_factor(system, check_finite=True)
+    targets = y.reshape(-1)
+    weights = scipy.linalg.lu_solve((lu, pivots), targets)
+    fitted = gram @ weights
+    residual = (fitted - targets).reshape(-1, 4)[: len(samples.points)]
+    model = GPIS(
+        kernel=kernel,
+        train_x=x,
+        weights=weights,
+        lu=lu,
+        pivots=pivots.astype(np.int32),
+        centre=centre,
+        scale=np.float64(p_max),
+    )
+    model = jax.tree_util.tree_map(jnp.asarray, model) if jax.config.x64_enabled else model.astype(jnp.float32)
+    report = FitReport(
+        num_surface=len(samples.points),
+        num_training=len(x),
+        dropped_duplicates=int(info.get("n_duplicates", 0)),
+        psi=float(getattr(kernel, "psi", np.nan)),
+        p_max=p_max,
+        condition_number=condition,
+        min_eigenvalue=float(eigenvalues.min()),
+        max_eigenvalue=float(eigenvalues.max()),
+        kernel=config.kernel,
+        noise_variance=config.noise_variance,
+        train_value_rmse=float(np.sqrt(np.mean(residual[:, 0] ** 2))),
+        train_normal_rmse=float(np.sqrt(np.mean(np.sum(residual[:, 1:] ** 2, axis=1)))),
+    )
+    return model, report
+
+
+# ----------------------------------------------------------------------------------------------
+# Prediction at ONE point (vmap over points at the call site).
+
+
+def to_normalized(gpis: GPIS, point):
+    """World point (3,) in metres -> normalised GP input (Eq. 9)."""
+    return (point - gpis.centre) / gpis.scale
+
+
+def cross_covariance(gpis: GPIS, x):
+    """``K_*`` of Eq. 39 at a normalised point ``x`` (3,): shape (4, 4N)."""
+    blocks = jax.vmap(lambda b: block_kernel(gpis.kernel, x, b))(gpis.train_x)  # (N, 4, 4)
+    return blocks.transpose(1, 0, 2).reshape(4, -1)
+
+
+def mean_normalized(gpis: GPIS, x):
+    """Posterior mean ``E(y) = K_* [K + sigma^2 I]^-1 Y`` (Eq. 5) at normalised ``x``: ``[l, n]`` (4,)."""
+    return cross_covariance(gpis, x) @ gpis.weights
+
+
+def mean(gpis: GPIS, point):
+    """Eq. 5 at a world point (3,) in metres: ``[l, n]`` (4,), ``n`` unnormalised (= dl/dx)."""
+    return mean_normalized(gpis, to_normalized(gpis, point))
+
+
+def surface(gpis: GPIS, point):
+    """``(l, unit outward normal (3,))`` at a world point in metres."""
+    y = mean(gpis, point)
+    return y[0], safe_normalize(y[1:])
+
+
+def value(gpis: GPIS, point):
+    """Only ``l`` at a world point (cheaper than :func:`mean`: the first row of ``K_*``)."""
+    x = to_normalized(gpis, point)
+    row = jax.vmap(
+        lambda b: jnp.concatenate(
+            [gpis.kernel.value(x, b)[None], jax.grad(gpis.kernel.value, argnums=1)(x, b)]
+        )
+    )(gpis.train_x)
+    return row.reshape(-1) @ gpis.weights
+
+
+def covariance_normalized(gpis: GPIS, x):
+    """Eq. 6 at normalised ``x``: the 4x4 ``k(x, x) - K_* [K + sigma^2 I]^-1 K_*^T`` (not clamped)."""
+    k_star = cross_covariance(gpis, x)
+    solved = jsl.lu_solve((gpis.lu, gpis.pivots), k_star.T)
+    return block_kernel(gpis.kernel, x, x) - k_star @ solved
+
+
+def variance(gpis: GPIS, point):
+    """Variance of ``l`` at a world point (Eq. 6), clamped at 0: returns ``(variance, was_negative)``.
+
+    With the thin-plate kernel the Gram matrix is indefinite, so this is a geometric spread measure
+    rather than a calibrated posterior variance (see the module docstring); it can come out
+    negative, which is flagged. Use the RBF kernel for a calibrated variance.
+    """
+    raw = covariance_normalized(gpis, to_normalized(gpis, point))[0, 0]
+    return jnp.maximum(raw, 0.0), raw < 0
+
+
+def mean_jacobian_normalized(gpis: GPIS, x):
+    """``dE/dx`` (4, 3) at normalised ``x`` by ``jax.jacfwd`` of Eq. 5 (Eq. 24-25)."""
+    return jax.jacfwd(mean_normalized, argnums=1)(gpis, x)
+
+
+def mean_jacobian_closed_form(gpis: GPIS, x, approach_direction=None):
+    """``dE/dx`` (4, 3) at normalised ``x`` from the closed forms Eq. 25-33 (thin-plate kernel only).
+
+    ``approach_direction`` (3,) fixes ``D`` at a training point (Eq. 33); see
+    :func:`~gpis_jax.kernels.thin_plate_blocks_dx_closed_form`.
+    """
+    if not isinstance(gpis.kernel, ThinPlate):
+        raise TypeError("closed-form derivatives exist for the paper's thin-plate kernel only")
+    d_blocks = jax.vmap(
+        lambda b: thin_plate_blocks_dx_closed_form(gpis.kernel.psi, x, b, approach_direction)
+    )(gpis.train_x)  # (N, 4, 4, 3)
+    d_k_star = d_blocks.transpose(1, 0, 2, 3).reshape(4, -1, 3)  # Eq. 26, (4, 4N, 3)
+    return jnp.einsum("ajk,j->ak", d_k_star, gpis.weights)  # Eq. 25
+
+
+class SurfaceDerivatives(NamedTuple):
+    """GPIS quantities at a world point, with derivatives in world units (Eq. 35, 37).
+
+    l: ().  normal: (3,) unit outward.  dl_dp: (3,) per metre (Eq. 37).
+    dn_dp: (3, 3) derivative of the *unit* normal per metre (Eq. 35, with the normalisation's
+    Jacobian applied so that it maps into the tangent plane).
+    """
+
+    l: jax.Array
+    normal: jax.Array
+    dl_dp: jax.Array
+    dn_dp: jax.Array
+
+
+def surface_derivatives(gpis: GPIS, point) -> SurfaceDerivatives:
+    """:class:`SurfaceDerivatives` at a world point (3,) in metres (derivatives by ``jax.jacfwd``)."""
+    x = to_normalized(gpis, point)
+    def mean_twice(x):
+        y = mean_normalized(gpis, x)
+        return y, y
+
+    dy_dx, y = jax.jacfwd(mean_twice, has_aux=True)(x)
+    gradient = y[1:]
+    normal = safe_normalize(gradient)
+    length = jnp.maximum(jnp.linalg.norm(gradient), 1e-12)
+    projector = (jnp.eye(3, dtype=gradient.dtype) - jnp.outer(normal, normal)) / length
+    dn_dx = projector @ dy_dx[1:]
+    return SurfaceDerivatives(
+        l=y[0], normal=normal, dl_dp=dy_dx[0] / gpis.scale, dn_dp=dn_dx / gpis.scale
+    )

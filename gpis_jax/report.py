@@ -1,0 +1,53 @@
+"""``gpis-grasp gpis``: fit an object's GPIS and write its fidelity report (JSON, PLY, PNG)."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+from typing import NamedTuple
+
+from . import files
+from . import gpis as gp
+from .fidelity import fidelity, fidelity_figure, zero_level_mesh
+from .objects import dense_samples, load_object, sample_surface
+
+GPIS_FILES = ("gpis.json", "zero_level.ply", "gpis.png")
+
+
+class GPISReport(NamedTuple):
+    summary: dict
+    model: gp.GPIS
+    zero_mesh: object
+    figure: object
+
+
+def gpis_report(object_spec: str, config: gp.GPISConfig = gp.GPISConfig(), *, scale=None, resolution: int = 64,
+                held_out: int = 2000) -> GPISReport:
+    """Fit the GPIS of an object and measure it at ``held_out`` surface samples of the true object."""
+    source = load_object(object_spec, scale=scale)
+    samples = sample_surface(source, count=config.num_samples, seed=config.sample_seed)
+    model, report = gp.fit(samples.points, samples.normals, config, where=source.name)
+    evaluation = dense_samples(source, count=held_out)
+    zero_mesh = zero_level_mesh(model, resolution=resolution)
+    summary = {
+        "object": source.name,
+        "source": str(source.source),
+        "fit": dataclasses.asdict(report),
+        "fidelity": fidelity(model, evaluation),
+        "zero_level": {"vertices": int(len(zero_mesh.vertices)), "faces": int(len(zero_mesh.faces)),
+                       "watertight": bool(zero_mesh.is_watertight)},
+        "config": dataclasses.asdict(config),
+    }
+    figure = fidelity_figure(source.mesh, zero_mesh, samples, title=f"{source.name}: mesh (left), GPIS (right)")
+    return GPISReport(summary, model, zero_mesh, figure)
+
+
+def write_gpis_report(report: GPISReport, out_dir, force: bool = False):
+    out = files.check_writable(out_dir, GPIS_FILES, force)
+    buffer = io.BytesIO()
+    report.zero_mesh.export(buffer, file_type="ply")
+    return files.write_all(out, {
+        "gpis.json": files.json_bytes(report.summary),
+        "zero_level.ply": buffer.getvalue(),
+        "gpis.png": files.figure_bytes(report.figure),
+    })

@@ -1,0 +1,1 @@
+"""Robot hands: MJCF assets + TOML specs, loading/validation and MJX kinematics."""

@@ -1,0 +1,133 @@
+"""All tunable numbers of a planning run, grouped by section, loaded strictly from TOML.
+
+``configs/default.toml`` mirrors these defaults with a comment per key (a test keeps the two in
+step). A user config may set any subset; unknown sections or keys are errors. Units: metres,
+radians (angles given in degrees say so in their names).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from pathlib import Path
+
+from gpis_jax.config import require, section_from_dict
+from gpis_jax.errors import ConfigError
+from gpis_jax.gpis import GPISConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    """Gains and thresholds of the attractor planner (Sec. III-C, III-D)."""
+
+    max_steps: int = 2000  # iteration cap per pose
+    chunk_steps: int = 100  # steps per jitted call between progress updates (no effect on results)
+    alpha: float = 0.5  # weight of the primary task, Eq. 21
+    beta: float = 0.2  # weight of the null-space secondary task, Eq. 21
+    damping: float = 1e-4  # lambda of the damped least-squares J^T (J J^T + lambda I)^-1
+    max_palm_step: float = 0.004  # largest palm translation per step (m)
+    max_palm_rotation_step: float = 0.04  # largest palm rotation per step (rad)
+    max_joint_step: float = 0.05  # largest joint change per step (rad)
+    joint_limit_margin: float = 1e-3  # a joint within this of a limit counts as "at the limit" (rad)
+    k_tan: float = 0.5  # tangential attractor gain, Eq. 34
+    k_nml: float = 0.5  # normal (Newton) attractor gain, Eq. 36
+    attractor_damping: float = 1.0  # damping of the dn/dp pseudo-inverse in Eq. 34 (1/m^2)
+    max_attractor_step: float = 0.003  # largest attractor move per step (m)
+    position_tol: float = 0.002  # converged: every fingertip within this of its attractor (m)
+    normal_tol_deg: float = 10.0  # converged: every fingertip normal within this of -n_att (deg)
+    surface_tol: float = 0.001  # converged: every attractor within this of the GPIS zero level (m)
+    stall_steps: int = 100  # stalled: this many consecutive steps with negligible motion
+    stall_motion: float = 1e-5  # negligible motion per step (m for positions, rad for angles)
+    penetration_tol: float = 0.003  # collision_free: deepest link penetration below this (m)
+    ray_samples: int = 48  # samples along the fingertip-to-centre ray of the attractor init
+    bisection_steps: int = 30  # bisection refinements of the ray crossing
+
+    def validate(self, section: str = "planner") -> None:
+        require(self.max_steps >= 1 and self.chunk_steps >= 1, section, "max_steps and chunk_steps must be >= 1")
+        for name in ("alpha", "beta", "k_tan", "k_nml"):
+            require(getattr(self, name) >= 0, section, f"{name} must be >= 0")
+        for name in ("damping", "attractor_damping", "max_palm_step", "max_palm_rotation_step",
+                     "max_joint_step", "max_attractor_step", "position_tol", "normal_tol_deg",
+            require(getattr(self, name) > 0, section, f"{name} must be > 0")
+        require(self.stall_steps >= 1, section, "stall_steps must be >= 1")
+        require(self.ray_samples >= 2 and self.bisection_steps >= 0, section, "ray_samples >= 2, bisection_steps >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class GridConfig:
+    """The spherical grid of initial palm poses (Sec. IV-B)."""
+
+    num_azimuth: int = 20  # azimuth samples in [0, 2 pi), 2 pi excluded
+    num_polar: int = 20  # polar samples in [-pi/2, pi/2], both ends included
+    roll: float = 0.0  # extra rotation of the palm about its approach axis (rad)
+    standoff_margin: float = 0.0  # added to the reach rule's palm distance (m)
+
+    def validate(self, section: str = "grid") -> None:
+        require(self.num_azimuth >= 1 and self.num_polar >= 1, section, "num_azimuth and num_polar must be >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class QualityConfig:
+    """Ferrari-Canny grasp quality (Sec. IV-C)."""
+
+    friction: float = 0.6  # Coulomb coefficient of friction (the paper's CoF)
+    num_edges: int = 8  # edges of each linearised friction cone
+
+    def validate(self, section: str = "quality") -> None:
+        require(self.friction >= 0, section, "friction must be >= 0")
+        require(self.num_edges >= 3, section, "num_edges must be >= 3")
+
+
+@dataclasses.dataclass(frozen=True)
+class BaselineConfig:
+    """The joint-space-searching baseline (Sec. IV-C)."""
+
+    num_directions: int = 64  # joint-space closing directions tried per pose
+    closing_steps: int = 60  # samples along each closing direction
+    seed: int = 0  # seed of the random closing directions
+
+    def validate(self, section: str = "baseline") -> None:
+        require(self.num_directions >= 1 and self.closing_steps >= 2, section, "num_directions >= 1, closing_steps >= 2")
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """A whole run's configuration."""
+
+    gpis: GPISConfig = GPISConfig()
+    planner: PlannerConfig = PlannerConfig()
+    grid: GridConfig = GridConfig()
+    quality: QualityConfig = QualityConfig()
+    baseline: BaselineConfig = BaselineConfig()
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def replace(self, **sections) -> "Config":
+        return dataclasses.replace(self, **sections)
+
+
+SECTIONS = {f.name: f.type for f in dataclasses.fields(Config)}
+
+
+def config_from_dict(data: dict, where: str = "config") -> Config:
+    """Build a :class:`Config` from a nested dict (a parsed TOML file), strictly."""
+    types = {f.name: type(f.default) for f in dataclasses.fields(Config)}
+    unknown = sorted(set(data) - set(types))
+    if unknown:
+        raise ConfigError(f"{where}: unknown section(s) {', '.join(map(repr, unknown))}; valid: {', '.join(types)}")
+    return Config(**{name: section_from_dict(types[name], table, name) for name, table in data.items()})
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """The defaults, updated from the TOML file at ``path`` (if given)."""
+    if path is None:
+        return Config()
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{path}: not valid TOML: {error}") from None
+    return config_from_dict(data, where=str(path))

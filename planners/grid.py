@@ -1,0 +1,79 @@
+"""The spherical grid of initial palm poses (Sec. IV-B, Fig. 11b).
+
+Around the point-cloud centre ``c`` the azimuth ``theta`` takes ``num_azimuth`` even values in
+``[0, 2 pi)`` (2 pi excluded) and the polar angle ``phi`` takes ``num_polar`` even values in
+``[-pi/2, pi/2]`` (both ends included); the direction is
+``u = (cos phi cos theta, cos phi sin theta, sin phi)``. Poses are ordered polar-major:
+index ``i_polar * num_azimuth + i_azimuth``.
+
+Orientation: the palm faces the centre (its approach axis maps to ``-u``) and its up axis maps to
+``e_phi = (-sin phi cos theta, -sin phi sin theta, cos phi)``, the direction of increasing polar
+angle, which is defined at the poles too; ``roll`` turns the palm further about its approach axis.
+
+Distance (the paper: "the closing fingers can just reach the object"; its rule is not given).
+Ours: with the fingers in the natural posture q*, let ``d_tip`` be the largest distance of a
+fingertip in front of the palm along the approach axis, and ``h(u) = max_j (p_j - c) . u`` the
+support of the object's surface samples toward the palm. Then ``r = h(u) + d_tip + margin``: the
+foremost fingertip just touches the plane that bounds the object on the palm's side, so the
+fingers start around, not inside, the object, and the attractors are close.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hands.kinematics import finger_fk
+from hands.se3 import look_at_rotation, so3_exp
+
+from .config import GridConfig
+
+
+class PalmGrid(NamedTuple):
+    """Initial palm poses, world frame: palm_pos (B, 3) m, palm_rot (B, 3, 3), azimuth/polar (B,) rad,
+    radius (B,) m (palm distance from the centre)."""
+
+    palm_pos: np.ndarray
+    palm_rot: np.ndarray
+    azimuth: np.ndarray
+    polar: np.ndarray
+    radius: np.ndarray
+
+
+def grid_angles(config: GridConfig):
+    """Azimuth and polar angles (B,) of the grid, polar-major order."""
+    azimuth = np.arange(config.num_azimuth) * (2.0 * np.pi / config.num_azimuth)
+    polar = np.linspace(-np.pi / 2, np.pi / 2, config.num_polar) if config.num_polar > 1 else np.zeros(1)
+    polar_grid, azimuth_grid = np.meshgrid(polar, azimuth, indexing="ij")
+    return azimuth_grid.reshape(-1), polar_grid.reshape(-1)
+
+
+def fingertip_standoff(hand) -> float:
+    """``d_tip``: the largest fingertip distance in front of the palm along the approach axis at q* (m)."""
+    tip_pos, _ = finger_fk(hand, jnp.asarray(hand.q_star))
+    return float(jnp.max(tip_pos @ jnp.asarray(hand.approach_axis)))
+
+
+def palm_grid(hand, surface_points, centre, config: GridConfig = GridConfig()) -> PalmGrid:
+    """The grid of initial palm poses for ``hand`` around an object given by its surface samples.
+
+    surface_points: (m, 3) metres; centre: (3,) the point-cloud centre (the GPIS centre).
+    """
+    azimuth, polar = grid_angles(config)
+    direction = np.stack([np.cos(polar) * np.cos(azimuth), np.cos(polar) * np.sin(azimuth), np.sin(polar)], 1)
+    up = np.stack([-np.sin(polar) * np.cos(azimuth), -np.sin(polar) * np.sin(azimuth), np.cos(polar)], 1)
+    support = np.max((np.asarray(surface_points) - centre) @ direction.T, axis=0)
+    radius = support + fingertip_standoff(hand) + config.standoff_margin
+    palm_pos = np.asarray(centre) + radius[:, None] * direction
+    approach_palm = jnp.asarray(hand.approach_axis, dtype=jnp.float64 if jax.config.x64_enabled else jnp.float32)
+    up_palm = jnp.asarray(hand.up_axis, dtype=approach_palm.dtype)
+    roll = so3_exp(approach_palm * config.roll)  # turn about the palm's own approach axis
+
+    def orientation(d, u):
+        return look_at_rotation(-d, u, approach_palm, up_palm) @ roll
+
+    palm_rot = np.asarray(jax.vmap(orientation)(jnp.asarray(direction, approach_palm.dtype), jnp.asarray(up, approach_palm.dtype)))
+    return PalmGrid(palm_pos=palm_pos, palm_rot=palm_rot, azimuth=azimuth, polar=polar, radius=radius)

@@ -1,0 +1,89 @@
+"""Task-oriented hand IK with a moving palm and null-space joint-limit avoidance (Sec. III-C).
+
+For ONE hand configuration with n fingertips and ``dof`` finger joints. The controlled variable is
+``U = [V_palm, qdot]`` (6 + dof,) (Eq. 13); ``J_k`` (6n, 6 + dof) maps it to the fingertip twists
+(Eq. 15, 49-50; from :func:`hands.kinematics.hand_jacobian`).
+
+Task (Eq. 16-17): per finger, ``O_i = [p_i, n_i . n*_i]`` with the target ``[p*_i, 1]``, so the
+deviation is ``dO_i = [p*_i - p_i, 1 - n_i . n*_i]`` (4,) and ``dO_i/dt = J_task_i V_i`` with
+``J_task_i = [[I, 0], [0, -n*_i^T [n_i]_x]]`` (Eq. 51-52; since ``dn_i/dt = w_i x n_i``).
+In the planner ``p*_i`` is the attractor and ``n*_i = -n_att_i``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.linalg import cho_factor, cho_solve
+
+from gpis_jax.safe_math import safe_norm, skew
+
+from .config import PlannerConfig
+
+
+def task_value(tip_pos, tip_normal, target_normal):
+    """``O`` of Eq. 17 (4n,): per finger ``[p_i, n_i . n*_i]``. Shapes (n, 3) each."""
+    cosine = jnp.sum(tip_normal * target_normal, axis=-1)
+    return jnp.concatenate([tip_pos, cosine[:, None]], axis=1).reshape(-1)
+
+
+def task_deviation(tip_pos, tip_normal, target_pos, target_normal):
+    """``dO`` of Eq. 16-17 (4n,): per finger ``[p*_i - p_i, 1 - n_i . n*_i]``."""
+    cosine = jnp.sum(tip_normal * target_normal, axis=-1)
+    return jnp.concatenate([target_pos - tip_pos, (1.0 - cosine)[:, None]], axis=1).reshape(-1)
+
+
+def task_jacobian(tip_normal, target_normal):
+    """``J_task`` of Eq. 51-52: (4n, 6n) block diagonal, blocks ``[[I, 0], [0, -n*^T [n]_x]]``."""
+    def block(normal, target):
+        top = jnp.concatenate([jnp.eye(3, dtype=normal.dtype), jnp.zeros((3, 3), normal.dtype)], axis=1)
+        bottom = jnp.concatenate([jnp.zeros(3, normal.dtype), -target @ skew(normal)])[None, :]
+        return jnp.concatenate([top, bottom], axis=0)
+
+    blocks = jax.vmap(block)(tip_normal, target_normal)  # (n, 4, 6)
+    n = blocks.shape[0]
+    eye = jnp.eye(n, dtype=blocks.dtype)
+    return jnp.einsum("ij,iab->iajb", eye, blocks).reshape(4 * n, 6 * n)
+
+
+def _clip_norm(vector, max_norm):
+    return vector * jnp.minimum(1.0, max_norm / jnp.maximum(safe_norm(vector), 1e-30))
+
+
+def damped_pinv(matrix, damping):
+    """Damped least-squares pseudo-inverse ``J^T (J J^T + damping I)^-1`` via Cholesky."""
+    gram = matrix @ matrix.T + damping * jnp.eye(matrix.shape[0], dtype=matrix.dtype)
+    return cho_solve(cho_factor(gram), matrix).T
+
+
+def joints_at_limit(q, q_lower, q_upper, margin):
+    """Boolean (dof,): joints within ``margin`` of a limit (their column of J is zeroed)."""
+    return (q <= q_lower + margin) | (q >= q_upper - margin)
+
+
+def secondary_velocity(tip_pos, q, q_star, object_centre):
+    """``U*`` of Eq. 22-23 (6 + dof,): palm velocity toward centring the fingertips, no palm turn,
+    joints toward the natural posture ``q*``."""
+    v_palm = object_centre - jnp.mean(tip_pos, axis=0)  # Eq. 23
+    return jnp.concatenate([v_palm, jnp.zeros(3, q.dtype), q_star - q])
+
+
+def ik_velocity(hand_jacobian, deviation, tip_pos, tip_normal, target_normal, q, q_lower, q_upper,
+                q_star, object_centre, config: PlannerConfig):
+    """One IK update ``U`` (6 + dof,) by Eq. 21, with the joint-limit rule of Sec. III-C3.
+
+    ``U = alpha J^+ dO + beta (I - J^+ J) U*``, ``J = J_task J_k`` (Eq. 19) with the columns of
+    joints at their limits set to zero; ``J^+`` is the damped least-squares inverse. The palm
+    translation, palm rotation and each joint step are then clipped to their configured maxima.
+    """
+    jacobian = task_jacobian(tip_normal, target_normal) @ hand_jacobian  # Eq. 19
+    blocked = joints_at_limit(q, q_lower, q_upper, config.joint_limit_margin)
+    column_mask = jnp.concatenate([jnp.ones(6, dtype=bool), ~blocked])
+    jacobian = jnp.where(column_mask[None, :], jacobian, 0.0)
+    pinv = damped_pinv(jacobian, config.damping)
+    desired = secondary_velocity(tip_pos, q, q_star, object_centre)
+    update = config.alpha * pinv @ deviation + config.beta * (desired - pinv @ (jacobian @ desired))  # Eq. 21
+    linear = _clip_norm(update[:3], config.max_palm_step)
+    angular = _clip_norm(update[3:6], config.max_palm_rotation_step)
+    joints = jnp.clip(update[6:], -config.max_joint_step, config.max_joint_step)
+    return jnp.concatenate([linear, angular, joints])

@@ -1,0 +1,238 @@
+"""The attractor grasp planner: a pure step over an immutable state, looped in ``lax.while_loop``.
+
+One planning step for ONE initial palm pose (Sec. III-D3, Fig. 6):
+
+1. fingertip positions/normals from the hand's forward kinematics at the current palm pose and q;
+2. the GPIS at each attractor (value, unit normal, world-unit derivatives, Eq. 35, 37);
+3. the task deviation ``dO`` (Eq. 16-17) between fingertips and attractors, with ``n* = -n_att``;
+4. termination test (below); a finished pose is frozen as it is;
+5. hand update ``U`` by the IK of Eq. 21 (``ik.ik_velocity``) and attractor update by Eq. 34 + 36
+   (``attractors.attractor_velocity``), both computed from the same state and applied together;
+   the palm pose is integrated on SE(3) and the joints are clipped into their limits.
+
+Termination, recorded per pose as ``reason``: ``CONVERGED`` (every finger within ``position_tol``
+of its attractor, its normal within ``normal_tol_deg`` of ``-n_att``, and every attractor within
+``surface_tol`` of the zero level), ``STALLED`` (hand and attractor motion below ``stall_motion``
+for ``stall_steps`` consecutive steps: a local minimum, Sec. III-D3) or ``MAX_STEPS``.
+
+Batching: :func:`advance` steps a whole batch (``vmap`` of :func:`plan_step`) inside one
+``lax.while_loop`` until every pose is done or ``num_steps`` steps have run. :func:`plan` calls it in
+chunks so that a progress bar can follow the batch; the chunking does not change the results.
+"""
+
+from __future__ import annotations
+
+import time
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gpis_jax import gpis as gp
+from gpis_jax.safe_math import safe_norm
+from hands.kinematics import fingertip_frames, hand_jacobian
+from hands.se3 import integrate_palm_pose, orthonormalize
+
+from . import attractors as att
+from .config import PlannerConfig
+from .ik import ik_velocity, task_deviation
+
+RUNNING, CONVERGED, STALLED, MAX_STEPS = 0, 1, 2, 3
+REASONS = {RUNNING: "running", CONVERGED: "converged", STALLED: "stalled", MAX_STEPS: "max_steps"}
+
+
+class PlannerState(NamedTuple):
+    """State of ONE plan (add a leading batch axis for a batch).
+
+    palm_pos (3,) m and palm_rot (3, 3), world frame; q (dof,) rad; attractors (n, 3) m, world;
+    steps: planning steps taken; done; reason (see module); stall: consecutive steps without
+    motion; position_error (n,) m; normal_error (n,) rad; surface_error (n,) m: the last measured
+    deviations (at the final state once done).
+    """
+
+    palm_pos: jax.Array
+    palm_rot: jax.Array
+    q: jax.Array
+    attractors: jax.Array
+    steps: jax.Array
+    done: jax.Array
+    reason: jax.Array
+    stall: jax.Array
+    position_error: jax.Array
+    normal_error: jax.Array
+    surface_error: jax.Array
+
+
+class Problem(NamedTuple):
+    """What a plan is about (pytrees; shared by all poses of a batch).
+
+    hand: a :class:`hands.kinematics.Hand`; gpis: a fitted :class:`gpis_jax.gpis.GPIS`;
+    surface_points: (m, 3) the GPIS's training surface samples in metres (attractor fallback).
+    """
+
+    hand: object
+    gpis: gp.GPIS
+    surface_points: jax.Array
+
+
+def init_state(problem: Problem, palm_pos, palm_rot, q, config: PlannerConfig) -> PlannerState:
+    """The state before the first step: attractors placed by the ray rule (Fig. 4)."""
+    tip_pos, _ = fingertip_frames(problem.hand, palm_pos, palm_rot, q)
+    attractors = jax.vmap(lambda tip: att.init_attractor(problem.gpis, tip, problem.surface_points, config))(tip_pos)
+    n = tip_pos.shape[0]
+    dtype = tip_pos.dtype
+    return PlannerState(
+        palm_pos=palm_pos, palm_rot=palm_rot, q=q, attractors=attractors,
+        steps=jnp.zeros((), jnp.int32), done=jnp.zeros((), bool), reason=jnp.zeros((), jnp.int32),
+        stall=jnp.zeros((), jnp.int32), position_error=jnp.full((n,), jnp.inf, dtype),
+        normal_error=jnp.full((n,), jnp.pi, dtype), surface_error=jnp.full((n,), jnp.inf, dtype),
+    )
+
+
+class StepInfo(NamedTuple):
+    """Per-step quantities (for traces): fingertips (n, 3), fingertip normals (n, 3), attractors
+    (n, 3), attractor normals (n, 3), q (dof,), and the deviations of :class:`PlannerState`."""
+
+    tip_pos: jax.Array
+    tip_normal: jax.Array
+    attractors: jax.Array
+    attractor_normals: jax.Array
+    q: jax.Array
+    position_error: jax.Array
+    normal_error: jax.Array
+    surface_error: jax.Array
+
+
+def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
+    """One planning step for ONE pose: returns ``(new_state, StepInfo of the state before)``."""
+    hand, gpis = problem.hand, problem.gpis
+    tip_pos, tip_normal = fingertip_frames(hand, state.palm_pos, state.palm_rot, state.q)
+    surface = jax.vmap(lambda p: gp.surface_derivatives(gpis, p))(state.attractors)
+    target_normal = -surface.normal
+    deviation = task_deviation(tip_pos, tip_normal, state.attractors, target_normal)  # Eq. 16-17
+    position_error = safe_norm(state.attractors - tip_pos)
+    normal_error = jnp.arccos(jnp.clip(jnp.sum(tip_normal * target_normal, axis=-1), -1.0, 1.0))
+    surface_error = jax.vmap(att.surface_distance)(surface)
+    converged = (
+        jnp.all(position_error < config.position_tol)
+        & jnp.all(normal_error < jnp.deg2rad(config.normal_tol_deg))
+        & jnp.all(surface_error < config.surface_tol)
+    )
+
+    velocity = ik_velocity(
+        hand_jacobian(hand, state.palm_pos, state.palm_rot, state.q), deviation, tip_pos, tip_normal,
+        target_normal, state.q, hand.q_lower, hand.q_upper, hand.q_star, gpis.centre, config,
+    )
+    palm_pos, palm_rot = integrate_palm_pose(state.palm_pos, state.palm_rot, velocity[:6])
+    palm_rot = orthonormalize(palm_rot)
+    q = jnp.clip(state.q + velocity[6:], hand.q_lower, hand.q_upper)
+    attractor_step = jax.vmap(lambda s, n: att.attractor_velocity(s, n, config))(surface, tip_normal)
+    attractors = state.attractors + attractor_step
+
+    motion = jnp.max(jnp.concatenate([
+        safe_norm(velocity[:3])[None], safe_norm(velocity[3:6])[None], jnp.abs(q - state.q),
+        safe_norm(attractor_step),
+    ]))
+    stall = jnp.where(motion < config.stall_motion, state.stall + 1, 0)
+    steps = state.steps + 1
+    stalled = stall >= config.stall_steps
+    capped = steps >= config.max_steps
+    reason = jnp.where(converged, CONVERGED, jnp.where(stalled, STALLED, jnp.where(capped, MAX_STEPS, RUNNING)))
+    moved = PlannerState(
+        palm_pos=jnp.where(converged, state.palm_pos, palm_pos),
+        palm_rot=jnp.where(converged, state.palm_rot, palm_rot),
+        q=jnp.where(converged, state.q, q),
+        attractors=jnp.where(converged, state.attractors, attractors),
+        steps=jnp.where(converged, state.steps, steps),
+        done=reason != RUNNING,
+        reason=reason.astype(jnp.int32),
+        stall=stall.astype(jnp.int32),
+        position_error=position_error, normal_error=normal_error, surface_error=surface_error,
+    )
+    new_state = jax.tree_util.tree_map(lambda old, new: jnp.where(state.done, old, new), state, moved)
+    info = StepInfo(tip_pos, tip_normal, state.attractors, surface.normal, state.q,
+                    position_error, normal_error, surface_error)
+    return new_state, info
+
+
+def advance(states: PlannerState, problem: Problem, config: PlannerConfig, num_steps: int):
+    """Step a batch of states (leading axis B) until all are done or ``num_steps`` steps have run.
+
+    Returns ``(states, iterations)``: the loop iterations actually run (each steps all B poses).
+    """
+    batched_step = jax.vmap(lambda s: plan_step(s, problem, config)[0])
+
+    def keep_going(carry):
+        states, i = carry
+        return (i < num_steps) & ~jnp.all(states.done)
+
+    def body(carry):
+        states, i = carry
+        return batched_step(states), i + 1
+
+    return jax.lax.while_loop(keep_going, body, (states, jnp.zeros((), jnp.int32)))
+
+
+def trace(state: PlannerState, problem: Problem, config: PlannerConfig, num_steps: int):
+    """Run ONE pose for exactly ``num_steps`` steps with ``lax.scan``, recording a :class:`StepInfo`
+    per step (the data behind Figs. 8-10). Returns ``(final_state, infos with leading axis T)``."""
+    return jax.lax.scan(lambda s, _: plan_step(s, problem, config), state, None, length=num_steps)
+
+
+_init_batch = jax.jit(
+    lambda problem, palm_pos, palm_rot, q, config: jax.vmap(
+        lambda p, r, qq: init_state(problem, p, r, qq, config))(palm_pos, palm_rot, q),
+    static_argnums=(4,),
+)
+_advance = jax.jit(advance, static_argnums=(2, 3))
+_trace = jax.jit(trace, static_argnums=(2, 3))
+
+
+def initial_states(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None) -> PlannerState:
+    """Batched initial states for palm poses (B, 3), (B, 3, 3); fingers start at q* unless ``q`` (B, dof)."""
+    dtype = problem.gpis.centre.dtype
+    palm_pos = jnp.asarray(palm_pos, dtype)
+    palm_rot = jnp.asarray(palm_rot, dtype)
+    if q is None:
+        q = jnp.broadcast_to(jnp.asarray(problem.hand.q_star, dtype), (palm_pos.shape[0], problem.hand.q_star.shape[0]))
+    return _init_batch(problem, palm_pos, palm_rot, jnp.asarray(q, dtype), config)
+
+
+def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, progress=None):
+    """Plan from every palm pose of a batch in one vmapped run.
+
+    ``progress``: an optional callable ``progress(num_done, steps_run)`` called after each chunk.
+    Returns ``(final_states, timing)`` with timing = dict(compile_s, run_s, iterations): the loop
+    iterations run, each of which steps all B poses (finished ones frozen).
+    """
+    started = time.perf_counter()
+    states = initial_states(problem, palm_pos, palm_rot, config, q)
+    chunk = min(config.chunk_steps, config.max_steps)
+    compiled = _advance.lower(states, problem, config, chunk).compile()
+    jax.block_until_ready(states)
+    compile_s = time.perf_counter() - started
+    run_started = time.perf_counter()
+    iterations = 0
+    while iterations < config.max_steps:
+        states, ran = compiled(states, problem)
+        iterations += int(ran)
+        done = int(jnp.sum(states.done))
+        if progress is not None:
+            progress(done, iterations)
+        if done == states.done.shape[0] or int(ran) < chunk:
+            break
+    jax.block_until_ready(states)
+    return states, {"compile_s": compile_s, "run_s": time.perf_counter() - run_started, "iterations": iterations}
+
+
+def plan_trace(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, num_steps: int | None = None, q=None):
+    """Trace ONE pose (palm_pos (3,), palm_rot (3, 3)) for ``num_steps`` (default ``max_steps``) steps.
+
+    Returns ``(final_state, StepInfo)`` as numpy, the StepInfo with a leading step axis. Steps after
+    the pose finished repeat its frozen state.
+    """
+    state = jax.tree_util.tree_map(lambda x: x[0], initial_states(problem, jnp.asarray(palm_pos)[None], jnp.asarray(palm_rot)[None], config, None if q is None else jnp.asarray(q)[None]))
+    final, infos = _trace(state, problem, config, int(num_steps or config.max_steps))
+    return jax.tree_util.tree_map(np.asarray, final), jax.tree_util.tree_map(np.asarray, infos)

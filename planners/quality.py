@@ -1,0 +1,471 @@
+r"""Grasp quality: the Ferrari-Canny epsilon ("largest-minimum resisted wrench", paper Sec. IV-C).
+
+The paper scores a planned grasp by "the largest-minimum resisted wrench" of its ref. [29]
+(Ferrari & Canny, "Planning optimal grasps", ICRA 1992) with a coefficient of friction (CoF) of
+0.6, and says nothing more. This module fixes the remaining choices as follows.
+
+Contacts and cones
+    Each contact ``i`` is a point ``p_i`` (3,) on the object, in metres, world frame, with the
+    object's *inward* unit normal ``n_i`` (3,) there: the direction in which the finger pushes.
+    Normals are normalised here; a zero normal means "this contact transmits no force" (its
+    wrenches are all zero). The Coulomb cone of coefficient ``mu`` is linearised by ``E =
+    num_edges`` edges
+
+    .. math:: f_{ij} = n_i + \mu (\cos\theta_j\, t_{1,i} + \sin\theta_j\, t_{2,i}),
+              \qquad \theta_j = 2\pi j / E,
+
+    where ``(t_1, t_2)`` is the orthonormal tangent basis of :func:`tangent_basis`. Every edge
+    force has unit *normal* component (it is not rescaled to unit length).
+
+Wrenches
+    ``w_ij = [f_ij, (p_i - c) x f_ij / L]`` (6,): force first, torque second (the paper's
+    linear-then-angular order), torques about the reference point ``c`` = the centre of the object's
+    point cloud, divided by the characteristic length ``L = torque_scale`` so that forces and torques
+    share a unit. **This project uses L = the object's radius: the largest distance from ``c`` to
+    the object's surface samples** (the caller computes and passes it). With this choice the torque
+    of a unit force applied anywhere on the surface is at most 1, and epsilon is invariant to scaling
+    the object.
+
+Grasp wrench space and epsilon
+    The unit-sum (L1) model of Ferrari & Canny: the total normal force is at most 1 and the grasp
+    wrench space is ``GWS = conv(U_ij {w_ij})``, the convex hull of all ``n * E`` primitive wrenches.
+    The quality is
+
+    .. math:: \epsilon = \min_{\|u\|=1} \max_{ij} u \cdot w_{ij}
+
+    when the origin lies strictly inside the GWS (force closure), i.e. the radius of the largest ball
+    about the origin inside the GWS = the distance from the origin to the nearest facet hyperplane;
+    otherwise ``epsilon = 0``. Its unit is that of a force per unit total normal force
+    (dimensionless). The paper states neither the torque scale nor the force normalisation; the values
+    of its Table III therefore cannot be compared digit by digit with ours.
+
+Two implementations:
+
+* :func:`epsilon_qhull` - the exact reference on the host (Qhull via ``scipy.spatial.ConvexHull``).
+* :func:`epsilon_jax` - one grasp, pure JAX, jittable and vmappable. It evaluates the support
+  function ``h(u) = max_ij u . w_ij`` on a fixed quasi-random set of unit directions in R^6
+  (:func:`make_directions`), then refines the best ``num_starts`` of them with an exact
+  vertex walk on the polar polytope ``P = {v : w_ij . v <= 1}`` (vertices of ``P`` are
+  ``u_F / b_F`` for the GWS facets ``u_F . x = b_F``; the walk increases ``|v|``, i.e. decreases the
+  facet distance ``b_F = 1 / |v|``, pivoting like the simplex method). Every candidate direction
+  ``u`` gives the upper bound ``h(u) >= epsilon``; an unbounded edge of ``P`` (a direction ``g``
+  with ``w_ij . g <= 0`` for all edges) or a sampled ``h(u) <= 0`` certifies that the origin is not
+  inside, and the result is then exactly 0. Measured against Qhull on 3000 random 3- and 4-contact
+  grasps on spheres and ellipsoids (float64, defaults): see ``EPSILON_JAX_ABS_TOL`` below.
+"""
+
+from functools import lru_cache
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gpis_jax.errors import ConfigError, PointCloudError
+
+DEFAULT_MU = 0.6
+"""The paper's coefficient of friction (Sec. IV-C, Table III)."""
+
+DEFAULT_NUM_EDGES = 8
+"""Edges of each linearised friction cone."""
+
+DEFAULT_NUM_DIRECTIONS = 1024
+"""Quasi-random unit directions on S^5 used by :func:`epsilon_jax` when none are given."""
+
+DEFAULT_NUM_STARTS = 16
+"""Best sampled directions refined by the polar vertex walk in :func:`epsilon_jax`."""
+
+DEFAULT_NUM_PIVOTS = 24
+"""Vertex-to-vertex pivots per start in :func:`epsilon_jax` (after the 5 steps reaching a vertex)."""
+
+EPSILON_JAX_ABS_TOL = 1e-6
+"""Absolute agreement of :func:`epsilon_jax` with :func:`epsilon_qhull` asserted by the tests
+(float64, default settings, random 3- and 4-contact grasps, mu = 0.6, L = radius)."""
+
+_WRENCH_DIM = 6
+
+
+# --------------------------------------------------------------------------------------------------
+# Cones and primitive wrenches (generic over numpy / jax.numpy so the Qhull reference stays float64)
+# --------------------------------------------------------------------------------------------------
+
+
+def _safe_normalize(xp, x):
+    """``x / |x|`` along the last axis with the zero vector mapped to zero (double ``where``)."""
+    squared = xp.sum(x * x, axis=-1, keepdims=True)
+    is_zero = squared == 0
+    norm = xp.sqrt(xp.where(is_zero, xp.ones_like(squared), squared))
+    return xp.where(is_zero, xp.zeros_like(x), x / norm), ~is_zero[..., 0]
+
+
+def _tangent_basis(xp, unit_normal):
+    # Duff et al., "Building an orthonormal basis, revisited" (JCGT 2017): branch-free apart from
+    # the sign of n_z; 1 / (s + n_z) has |s + n_z| >= 1 for unit n and = 1 for n = 0.
+    x, y, z = unit_normal[..., 0], unit_normal[..., 1], unit_normal[..., 2]
+    s = xp.where(z >= 0, xp.ones_like(z), -xp.ones_like(z))
+    a = -1.0 / (s + z)
+    b = x * y * a
+    t1 = xp.stack([1.0 + s * x * x * a, s * b, -s * x], axis=-1)
+    t2 = xp.stack([b, s + y * y * a, -y], axis=-1)
+    return t1, t2
+
+
+def tangent_basis(normal):
+    """Orthonormal tangent vectors ``(t1, t2)``, each (..., 3), completing a unit ``normal`` (..., 3).
+
+    ``(t1, t2, n)`` is a right-handed orthonormal frame for every unit ``n`` (Duff et al. 2017). The
+    only branch is on the sign of ``n_z``, so values and derivatives are finite everywhere; the
+    basis jumps across ``n_z = 0`` (no continuous tangent field exists on the sphere), which only
+    rotates the cone edges. For ``n = 0`` it returns ``(e_x, e_y)``.
+    """
+    return _tangent_basis(jnp, jnp.asarray(normal))
+
+
+def _cone_edges(xp, inward_normals, mu, num_edges):
+    unit, nonzero = _safe_normalize(xp, inward_normals)
+    t1, t2 = _tangent_basis(xp, unit)
+    theta = 2.0 * np.pi * np.arange(num_edges) / num_edges
+    cos, sin = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    edges = unit[:, None, :] + mu * (cos * t1[:, None, :] + sin * t2[:, None, :])
+    return xp.where(nonzero[:, None, None], edges, xp.zeros_like(edges))
+
+
+def friction_cone_edges(inward_normals, mu=DEFAULT_MU, num_edges=DEFAULT_NUM_EDGES):
+    """Edge forces ``n_i + mu (cos th_j t1_i + sin th_j t2_i)`` of the linearised cones, (n, E, 3).
+
+    ``inward_normals``: (n, 3), normalised here; a zero normal gives zero edges. Each edge has unit
+    normal component and tangential length ``mu``.
+    """
+    return _cone_edges(jnp, jnp.asarray(inward_normals), mu, num_edges)
+
+
+def _primitive_wrenches(xp, contact_points, inward_normals, centre, torque_scale, mu, num_edges):
+    forces = _cone_edges(xp, inward_normals, mu, num_edges)  # (n, E, 3)
+    arms = (contact_points - centre)[:, None, :] / torque_scale  # (n, 1, 3)
+    arms = xp.broadcast_to(arms, forces.shape)
+    torques = xp.cross(arms, forces)
+    wrenches = xp.concatenate([forces, torques], axis=-1)
+    return wrenches.reshape(-1, _WRENCH_DIM)
+
+
+def primitive_wrenches(
+    contact_points, inward_normals, centre, torque_scale, mu=DEFAULT_MU, num_edges=DEFAULT_NUM_EDGES
+):
+    """Primitive wrenches ``[f_ij, (p_i - c) x f_ij / L]`` of one grasp, (n * num_edges, 6).
+
+    Args:
+      contact_points: (n, 3) contact points on the object, metres, world frame.
+      inward_normals: (n, 3) inward surface normals (finger push directions); normalised here.
+      centre: (3,) torque reference point ``c`` (the object's point-cloud centre), metres.
+      torque_scale: characteristic length ``L`` in metres (the project uses the object's radius).
+      mu: Coulomb friction coefficient (>= 0).
+      num_edges: edges ``E`` per linearised cone (static).
+
+    Rows are contact-major: row ``i * E + j`` is edge ``j`` of contact ``i``. Pure ``jax.numpy``;
+    accepts numpy arrays (computed in JAX's default float dtype).
+    """
+    return _primitive_wrenches(
+        jnp,
+        jnp.asarray(contact_points),
+        jnp.asarray(inward_normals),
+        jnp.asarray(centre),
+        torque_scale,
+        mu,
+        num_edges,
+    )
+
+
+# --------------------------------------------------------------------------------------------------
+# Host-side validation
+# --------------------------------------------------------------------------------------------------
+
+
+def _check_shapes(contact_points, inward_normals, centre):
+    points_shape = np.shape(contact_points)
+    normals_shape = np.shape(inward_normals)
+    if len(points_shape) != 2 or points_shape[-1] != 3:
+        raise PointCloudError(
+            f"contact_points must have shape (n, 3) for one grasp, got {points_shape}"
+            " (vmap epsilon_jax over a batch of grasps)"
+        )
+    if normals_shape != points_shape:
+        raise PointCloudError(
+            f"inward_normals must have the shape of contact_points {points_shape}, got {normals_shape}"
+        )
+    if np.shape(centre) != (3,):
+        raise PointCloudError(f"centre must have shape (3,), got {np.shape(centre)}")
+
+
+def _is_concrete(x):
+    return not isinstance(x, jax.core.Tracer)
+
+
+def _check_parameters(torque_scale, mu, num_edges):
+    if not isinstance(num_edges, (int, np.integer)) or isinstance(num_edges, bool) or num_edges < 3:
+        raise ConfigError(f"num_edges must be an integer >= 3 (edges per friction cone), got {num_edges!r}")
+    if _is_concrete(mu):
+        mu_value = np.asarray(mu)
+        if mu_value.shape != () or not np.isfinite(mu_value) or mu_value < 0:
+            raise ConfigError(f"mu must be a finite scalar >= 0 (Coulomb friction coefficient), got {mu!r}")
+    if _is_concrete(torque_scale):
+        scale_value = np.asarray(torque_scale)
+        if scale_value.shape != () or not np.isfinite(scale_value) or scale_value <= 0:
+            raise ConfigError(
+                "torque_scale must be a finite length > 0 in metres (the object's radius), "
+                f"got {torque_scale!r}"
+            )
+
+
+# --------------------------------------------------------------------------------------------------
+# Exact reference: Qhull
+# --------------------------------------------------------------------------------------------------
+
+
+def epsilon_qhull(
+    contact_points, inward_normals, centre, torque_scale, mu=DEFAULT_MU, num_edges=DEFAULT_NUM_EDGES
+):
+    """Exact Ferrari-Canny epsilon of one grasp with Qhull (host, float64). Returns a Python float.
+
+    The convex hull of the ``n * num_edges`` primitive wrenches (:func:`primitive_wrenches`, same
+    arguments) is built with ``scipy.spatial.ConvexHull``; epsilon is the distance from the origin to
+    the nearest facet hyperplane if the origin is strictly inside the hull (every facet offset below
+    ``-1e-12 * max|w|``), else 0.
+
+    Never raises on degenerate grasps: a hull that is not full-dimensional (fewer than 3 distinct
+    contacts, coincident contacts, two antipodal contacts, all-zero normals) or a ``QhullError``
+    gives 0.0. Non-finite contact points, normals or centre also give 0.0 (a grasp that cannot be
+    evaluated has no certified force closure). Raises :class:`PointCloudError` on bad shapes and
+    :class:`ConfigError` on a bad ``mu``, ``num_edges`` or ``torque_scale``.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    _check_shapes(contact_points, inward_normals, centre)
+    _check_parameters(torque_scale, mu, num_edges)
+    points = np.asarray(contact_points, dtype=np.float64)
+    normals = np.asarray(inward_normals, dtype=np.float64)
+    centre = np.asarray(centre, dtype=np.float64)
+    if not (np.all(np.isfinite(points)) and np.all(np.isfinite(normals)) and np.all(np.isfinite(centre))):
+        return 0.0
+    wrenches = _primitive_wrenches(np, points, normals, centre, float(torque_scale), float(mu), num_edges)
+    scale = float(np.max(np.linalg.norm(wrenches, axis=-1))) if len(wrenches) else 0.0
+    if len(wrenches) <= _WRENCH_DIM or scale == 0.0:
+        return 0.0
+    spread = wrenches - wrenches.mean(axis=0)
+    singular_values = np.linalg.svd(spread, compute_uv=False)
+    if singular_values[_WRENCH_DIM - 1] <= 1e-10 * scale:
+        return 0.0
+    try:
+        hull = ConvexHull(wrenches)
+    except (QhullError, ValueError):
+        return 0.0
+    offsets = hull.equations[:, -1]  # facet: normal . x + offset <= 0 inside, |normal| = 1
+    distance = float(np.min(-offsets))
+    return distance if distance > 1e-12 * scale else 0.0
+
+
+# --------------------------------------------------------------------------------------------------
+# JAX: sampled support function + polar vertex walk
+# --------------------------------------------------------------------------------------------------
+
+
+def make_directions(count=DEFAULT_NUM_DIRECTIONS, seed=0):
+    """``count`` well-spread unit directions in R^6, (count, 6) float64 numpy, deterministic in ``seed``.
+
+    A scrambled Halton sequence in [0, 1)^6 mapped through the normal quantile function and
+    normalised (quasi-random points on S^5). Compute once and pass to :func:`epsilon_jax`.
+    """
+    from scipy.stats import norm, qmc
+
+    if not isinstance(count, (int, np.integer)) or count < 1:
+        raise ConfigError(f"count must be a positive integer number of directions, got {count!r}")
+    sample = qmc.Halton(d=_WRENCH_DIM, scramble=True, seed=seed).random(int(count))
+    gaussian = norm.ppf(np.clip(sample, 1e-12, 1.0 - 1e-12))
+    return gaussian / np.linalg.norm(gaussian, axis=-1, keepdims=True)
+
+
+@lru_cache(maxsize=4)
+def _default_directions(count):
+    return make_directions(count, seed=0)
+
+
+def _row_norms(x):
+    return jnp.sqrt(jnp.sum(x * x, axis=-1))
+
+
+def _polar_walk(wrenches, start, num_pivots):
+    """Vertex walk on ``P = {v : W v <= 1}`` from the unit direction ``start`` (6,).
+
+    Returns ``(direction, unbounded)``: a unit direction (6,) whose support value upper-bounds
+    epsilon, and whether an unbounded ray of ``P`` was found (origin not strictly inside the GWS).
+    All arithmetic is on stop-gradient inputs; guards keep every value finite.
+    """
+    dtype = wrenches.dtype
+    m = wrenches.shape[0]
+    machine_eps = float(jnp.finfo(dtype).eps)
+    inverse_tol = 1e-6 if machine_eps < 1e-10 else 1e-2  # |A A^-1 - I| accepted (float64 / float32)
+    scale = jnp.max(_row_norms(wrenches))
+    scale = jnp.where(scale > 0, scale, 1.0)
+    tol = 256 * machine_eps * scale  # a support value below tol * |g| counts as <= 0
+    big = jnp.asarray(jnp.finfo(dtype).max / 16, dtype)
+    ones = jnp.ones(_WRENCH_DIM, dtype)
+
+    support = wrenches @ start
+    h0 = jnp.max(support)
+    started = h0 > tol
+    v = start / jnp.where(started, h0, 1.0)
+    first = jnp.argmax(support)
+    # Fixed fallback direction inside the active face when v is orthogonal to it.
+    fallback = jnp.asarray([0.31, -0.47, 0.53, 0.29, -0.41, 0.37], dtype)
+
+    # Phase 1: from the boundary point v (one active constraint) add constraints one by one,
+    # moving inside the active face along the projection of v (|v| increases) -> a vertex.
+    basis = jnp.zeros((_WRENCH_DIM, _WRENCH_DIM), dtype).at[0].set(
+        wrenches[first] / jnp.where(_row_norms(wrenches[first]) > 0, _row_norms(wrenches[first]), 1.0)
+    )
+    active = jnp.zeros(m, bool).at[first].set(True)
+    indices = jnp.zeros(_WRENCH_DIM, jnp.int32).at[0].set(first)
+
+    def project(basis, x):
+        x = x - basis.T @ (basis @ x)
+        return x - basis.T @ (basis @ x)
+
+    def phase1(i, state):
+        v, basis, active, indices, unbounded = state
+        g = project(basis, v)
+        alt = project(basis, fallback)
+        alt = jnp.where(jnp.dot(alt, v) < 0, -alt, alt)
+        g = jnp.where(_row_norms(g) > 1e-8 * _row_norms(v), g, alt)
+        g_norm = _row_norms(g)
+        has_direction = g_norm > 1e-8
+        s = wrenches @ g
+        slack = jnp.maximum(1.0 - wrenches @ v, 0.0)
+        blocking = (~active) & (s > tol * g_norm) & has_direction
+        ratio = jnp.where(blocking, slack / jnp.where(blocking, s, 1.0), big)
+        k = jnp.argmin(ratio)
+        blocked = jnp.any(blocking)
+        unbounded = unbounded | (has_direction & ~blocked)
+        v = jnp.where(blocked, v + ratio[k] * g, v)
+        row = project(basis, wrenches[k])
+        row_norm = _row_norms(row)
+        independent = blocked & (row_norm > 1e-8 * scale)
+        basis = basis.at[i + 1].set(jnp.where(independent, row / jnp.where(independent, row_norm, 1.0), 0.0))
+        active = active.at[k].set(active[k] | blocked)
+        indices = indices.at[i + 1].set(jnp.where(blocked, k, indices[i + 1]).astype(indices.dtype))
+        return v, basis, active, indices, unbounded
+
+    v, basis, active, indices, unbounded = jax.lax.fori_loop(
+        0, _WRENCH_DIM - 1, phase1, (v, basis, active, indices, ~started)
+    )
+
+    # Phase 2: vertex-to-vertex pivots; move to the neighbour of largest norm while it grows.
+    def vertex(indices):
+        rows = wrenches[indices]
+        inverse = jnp.linalg.inv(rows)
+        vertex_v = inverse @ ones
+        valid = (
+            jnp.all(jnp.isfinite(inverse))
+            & (jnp.max(jnp.abs(rows @ inverse - jnp.eye(_WRENCH_DIM, dtype=dtype))) < inverse_tol)
+        )
+        vertex_v = jnp.where(valid, vertex_v, 0.0)
+        inverse = jnp.where(valid, inverse, 0.0)
+        valid = valid & jnp.all(wrenches @ vertex_v <= 1.0 + 1e3 * machine_eps * (1.0 + scale * _row_norms(vertex_v)))
+        return vertex_v, inverse, valid
+
+    def phase2(_, state):
+        indices, best_v, unbounded, moving = state
+        vertex_v, inverse, valid = vertex(indices)
+        edges = -inverse  # column j: leave constraint indices[j], keep the other five tight
+        in_set = jnp.zeros(m, bool).at[indices].set(True)
+        s = wrenches @ edges  # (m, 6)
+        edge_norms = _row_norms(edges.T)  # (6,)
+        slack = jnp.maximum(1.0 - wrenches @ vertex_v, 0.0)
+        blocking = (~in_set)[:, None] & (s > tol * edge_norms[None, :]) & (edge_norms[None, :] > 0)
+        ratio = jnp.where(blocking, slack[:, None] / jnp.where(blocking, s, 1.0), big)
+        entering = jnp.argmin(ratio, axis=0)  # (6,)
+        step = jnp.min(ratio, axis=0)
+        open_edge = ~jnp.any(blocking, axis=0) & (edge_norms > 0)
+        neighbours = vertex_v[:, None] + jnp.where(open_edge, 0.0, step)[None, :] * edges  # (6, 6) columns
+        neighbour_norms = jnp.where(open_edge, big, _row_norms(neighbours.T))
+        leaving = jnp.argmax(neighbour_norms)
+        current_norm = _row_norms(vertex_v)
+        improve = valid & moving & (neighbour_norms[leaving] > current_norm * (1.0 + 1e3 * machine_eps)) & ~open_edge[leaving]
+        unbounded = unbounded | (valid & moving & jnp.any(open_edge))
+        best_v = jnp.where(valid & moving, vertex_v, best_v)
+        indices = jnp.where(improve, indices.at[leaving].set(entering[leaving].astype(indices.dtype)), indices)
+        return indices, best_v, unbounded, improve
+
+    _, best_v, unbounded, _ = jax.lax.fori_loop(0, num_pivots + 1, phase2, (indices, v, unbounded, started))
+    best_norm = _row_norms(best_v)
+    direction = jnp.where(best_norm > 0, best_v / jnp.where(best_norm > 0, best_norm, 1.0), start)
+    return direction, unbounded
+
+
+def epsilon_jax(
+    contact_points,
+    inward_normals,
+    centre,
+    torque_scale,
+    mu=DEFAULT_MU,
+    num_edges=DEFAULT_NUM_EDGES,
+    directions=None,
+    num_starts=DEFAULT_NUM_STARTS,
+    num_pivots=DEFAULT_NUM_PIVOTS,
+):
+    """Ferrari-Canny epsilon of ONE grasp in pure JAX (jittable, vmappable). Returns a scalar.
+
+    Same arguments and conventions as :func:`epsilon_qhull`; additionally
+
+    Args:
+      directions: (D, 6) unit directions in wrench space (:func:`make_directions`); default
+        ``make_directions(DEFAULT_NUM_DIRECTIONS, seed=0)``, built once on the host.
+      num_starts: how many of the best sampled directions are refined by the polar vertex walk
+        (static, clipped to D).
+      num_pivots: vertex pivots per start (static).
+
+    Algorithm: ``h(u) = max_ij u . w_ij`` on all directions; the ``num_starts`` smallest are refined
+    by an exact vertex walk on the polar polytope (module docstring). The result is
+    ``max(0, min over all candidate unit directions of h(u))``, set to exactly 0 when a candidate has
+    ``h(u) <= 0`` or the walk finds an unbounded ray (origin not strictly inside the GWS). Each
+    candidate is a true upper bound, so errors can only overestimate epsilon (if no walk reaches the
+    nearest facet); agreement with Qhull: ``EPSILON_JAX_ABS_TOL``. Non-finite inputs give 0, and
+    degenerate grasps (1-2 contacts, coincident contacts, zero normals) give 0 without NaN. The
+    value is differentiable in the inputs almost everywhere (envelope theorem: the minimising
+    direction is held fixed); the walk itself carries no gradient.
+    """
+    _check_shapes(contact_points, inward_normals, centre)
+    _check_parameters(torque_scale, mu, num_edges)
+    if directions is None:
+        directions = _default_directions(DEFAULT_NUM_DIRECTIONS)
+    if np.ndim(directions) != 2 or np.shape(directions)[-1] != _WRENCH_DIM:
+        raise ConfigError(f"directions must have shape (D, 6), got {np.shape(directions)}")
+
+    points = jnp.asarray(contact_points)
+    normals = jnp.asarray(inward_normals)
+    centre = jnp.asarray(centre)
+    dtype = jnp.result_type(points.dtype, normals.dtype, centre.dtype, jnp.float32)
+    points, normals, centre = points.astype(dtype), normals.astype(dtype), centre.astype(dtype)
+    torque_scale = jnp.asarray(torque_scale, dtype)
+    finite = (
+        jnp.all(jnp.isfinite(points))
+        & jnp.all(jnp.isfinite(normals))
+        & jnp.all(jnp.isfinite(centre))
+        & jnp.isfinite(torque_scale)
+        & (torque_scale > 0)
+    )
+    points = jnp.where(finite, points, 0.0)
+    normals = jnp.where(finite, normals, 0.0)
+    centre = jnp.where(finite, centre, 0.0)
+    torque_scale = jnp.where(finite, torque_scale, 1.0)
+
+    wrenches = _primitive_wrenches(jnp, points, normals, centre, torque_scale, mu, num_edges)
+    directions = jnp.asarray(directions, dtype)
+    sampled = jnp.max(directions @ wrenches.T, axis=-1)  # (D,)
+
+    frozen = jax.lax.stop_gradient(wrenches)
+    starts = min(int(num_starts), directions.shape[0])
+    _, best = jax.lax.top_k(-jax.lax.stop_gradient(sampled), starts)
+    refined_dirs, unbounded = jax.vmap(lambda d: _polar_walk(frozen, d, int(num_pivots)))(directions[best])
+    refined = jnp.max(jax.lax.stop_gradient(refined_dirs) @ wrenches.T, axis=-1)  # (starts,)
+
+    epsilon = jnp.minimum(jnp.min(sampled), jnp.min(refined))
+    closure = finite & (epsilon > 0) & ~jnp.any(unbounded)
+    return jnp.where(closure, epsilon, 0.0)

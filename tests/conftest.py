@@ -1,0 +1,10 @@
+"""Test setup: float64 on for the derivative checks (float32 paths cast explicitly)."""
+
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)

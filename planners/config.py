@@ -48,6 +48,7 @@ class PlannerConfig:
             require(getattr(self, name) >= 0, section, f"{name} must be >= 0")
         for name in ("damping", "attractor_damping", "max_palm_step", "max_palm_rotation_step",
                      "max_joint_step", "max_attractor_step", "position_tol", "normal_tol_deg",
+                     "surface_tol", "stall_motion"):
             require(getattr(self, name) > 0, section, f"{name} must be > 0")
         require(self.stall_steps >= 1, section, "stall_steps must be >= 1")
         require(self.ray_samples >= 2 and self.bisection_steps >= 0, section, "ray_samples >= 2, bisection_steps >= 0")

@@ -7,11 +7,20 @@ dimensionless (about -1 at the centre, 0 on the surface, +1 on the unit sphere o
 the normal output ``n`` is the GP's estimate of the gradient ``dl/dx``; its direction is the outward
 surface normal, identical in normalised and world frames (the map is a uniform scaling).
 
-Training data (Eq. 10-12): the m surface samples with ``y = [0, n_i]``; one interior sample at the
-centre with ``y = [-1, 0, 0, 0]`` (Eq. 11); 14 exterior samples spread evenly (a Fibonacci lattice)
+Training data (Eq. 10-12): the m surface samples with ``y = [0, n_i]``; one interior sample with
+``y = [-1, 0, 0, 0]`` (Eq. 11); 14 exterior samples spread evenly (a Fibonacci lattice)
 on the unit sphere with ``y = [1, r_i]`` (Eq. 12). ``psi`` of the thin-plate kernel is the largest
 pairwise distance of *all* training inputs, the extra samples included (Appendix A: "the training
 inputs X").
+
+Where the interior sample goes (``[gpis] interior``). The paper puts it at the cloud centre
+(``"centre"``, Eq. 11). For a non-convex object the centre can lie *outside* the object (a curved
+banana: its centre is in the concave bay), and the GP then grows a spurious blob of surface around
+it. The default ``"deepest"`` keeps the paper's rule whenever the centre is inside (judged from the
+samples: the centre is behind the tangent plane of its nearest samples) and otherwise moves the
+interior sample to the candidate ``p_i - t n_i`` (t from 2% to 30% of p_max) that is inside and
+farthest from every surface sample: a point near the medial axis. The normalisation (Eq. 9) still
+uses the centre.
 
 The Gram matrix. With the gradient blocks, the paper's kernel gives a symmetric but indefinite
 ``K + sigma^2 I`` (Cholesky fails), so the fit uses an LU factorisation (partial pivoting, float64 on
@@ -54,9 +63,11 @@ class GPISConfig:
     rbf_amplitude: float = 1.0  # RBF prior variance of l
     duplicate_tol: float = 1e-4  # points closer than this fraction of p_max are merged
     min_points: int = 10  # fewer surface points than this is an error
+    interior: str = "deepest"  # interior sample (Eq. 11): "centre" (the paper) or "deepest" (centre if inside, else a medial point)
     sample_seed: int = 0  # seed of the surface sampling
 
     def validate(self, section: str = "gpis") -> None:
+        require(self.interior in ("centre", "deepest"), section, f"interior must be 'centre' or 'deepest', got {self.interior!r}")
         require(self.kernel in ("thin_plate", "rbf"), section, f"kernel must be 'thin_plate' or 'rbf', got {self.kernel!r}")
         require(self.num_samples >= self.min_points, section, "num_samples must be >= min_points")
         require(self.min_points >= 4, section, "min_points must be >= 4")
@@ -71,6 +82,7 @@ class GPIS(NamedTuple):
     kernel: ``ThinPlate`` or ``RBF`` (a pytree).  train_x: (N, 3) normalised training inputs,
     N = m + 15.  weights: (4N,) ``[K + sigma^2 I]^-1 Y`` (Eq. 5).  lu, pivots: the LU factors of
     ``K + sigma^2 I`` for Eq. 6.  centre: (3,) metres.  scale: () p_max in metres (Eq. 9).
+    interior: (3,) metres, the interior training sample (Eq. 11; see the module docstring).
     """
 
     kernel: ThinPlate | RBF
@@ -80,6 +92,7 @@ class GPIS(NamedTuple):
     pivots: jax.Array
     centre: jax.Array
     scale: jax.Array
+    interior: jax.Array
 
     def astype(self, dtype) -> "GPIS":
         """The same model with float leaves cast to ``dtype`` (e.g. ``jnp.float32`` for speed)."""
@@ -133,22 +146,46 @@ def _gram(kernel, x):
     return blocks.transpose(0, 2, 1, 3).reshape(4 * n, 4 * n)
 
 
-def training_set(samples: SurfaceSamples):
+def _is_inside(candidates, points, normals, neighbours=3):
+    """Host-side inside test from oriented samples: behind the tangent planes of the nearest samples."""
+    tree = scipy.spatial.cKDTree(points)
+    _, nearest = tree.query(candidates, k=neighbours)
+    behind = np.einsum("cki,cki->ck", candidates[:, None, :] - points[nearest], normals[nearest]) < 0
+    return behind.all(axis=1)
+
+
+def interior_point(points, normals, centre, p_max, rule: str = "deepest"):
+    """The interior training sample (Eq. 11), world metres; see the module docstring for ``rule``."""
+    if rule == "centre" or _is_inside(centre[None], points, normals)[0]:
+        return centre
+    depths = np.linspace(0.02, 0.3, 15) * p_max
+    candidates = (points[:, None, :] - depths[None, :, None] * normals[:, None, :]).reshape(-1, 3)
+    inside = _is_inside(candidates, points, normals)
+    if not inside.any():
+        return centre
+    candidates = candidates[inside]
+    clearance, _ = scipy.spatial.cKDTree(points).query(candidates)
+    return candidates[np.argmax(clearance)]
+
+
+def training_set(samples: SurfaceSamples, interior_rule: str = "deepest"):
     """Normalise (Eq. 9) and add the interior (Eq. 11) and exterior (Eq. 12) samples.
 
-    Returns ``(x (N,3), y (N,4), centre (3,), p_max)``, float64 numpy.
+    Returns ``(x (N,3), y (N,4), centre (3,), p_max, interior (3,))``, float64 numpy.
     """
     points = np.asarray(samples.points, dtype=np.float64)
+    normals = np.asarray(samples.normals, dtype=np.float64)
     centre = points.mean(axis=0)
     p_max = float(scipy.spatial.distance.pdist(points).max())
+    interior = interior_point(points, normals, centre, p_max, interior_rule)
     x_surface = (points - centre) / p_max
-    y_surface = np.concatenate([np.zeros((len(points), 1)), samples.normals], axis=1)
+    y_surface = np.concatenate([np.zeros((len(points), 1)), normals], axis=1)
     outside = exterior_directions()
-    x = np.concatenate([x_surface, np.zeros((1, 3)), outside])
+    x = np.concatenate([x_surface, ((interior - centre) / p_max)[None], outside])
     y = np.concatenate(
         [y_surface, np.array([[-1.0, 0.0, 0.0, 0.0]]), np.concatenate([np.ones((len(outside), 1)), outside], 1)]
     )
-    return x, y, centre, p_max
+    return x, y, centre, p_max, interior
 
 
 def make_kernel(config: GPISConfig, x: np.ndarray):
@@ -168,7 +205,7 @@ def fit(points, normals, config: GPISConfig = GPISConfig(), where: str = "point 
     samples, info = validate_samples(
         points, normals, min_points=config.min_points, duplicate_tol=config.duplicate_tol, where=where
     )
-    x, y, centre, p_max = training_set(samples)
+    x, y, centre, p_max, interior = training_set(samples, config.interior)
     with _float64():
         kernel = make_kernel(config, x)
         gram = np.asarray(jax.jit(_gram)(jax.tree_util.tree_map(jnp.asarray, kernel), jnp.asarray(x)))
@@ -193,6 +230,7 @@ def fit(points, normals, config: GPISConfig = GPISConfig(), where: str = "point 
         pivots=pivots.astype(np.int32),
         centre=centre,
         scale=np.float64(p_max),
+        interior=interior,
     )
     model = jax.tree_util.tree_map(jnp.asarray, model) if jax.config.x64_enabled else model.astype(jnp.float32)
     report = FitReport(

@@ -43,6 +43,10 @@ class ThinPlate(NamedTuple):
         r_squared = jnp.dot(diff, diff)
         return 2.0 * r_squared * safe_norm(diff) - 3.0 * self.psi * r_squared + self.psi**3
 
+    def blocks(self, x_a, x_b):
+        """The 4x4 block kernel from the closed forms Eq. 45-48 (cheaper than nested autodiff)."""
+        return thin_plate_blocks_closed_form(self.psi, x_a, x_b)
+
 
 class RBF(NamedTuple):
     """Squared-exponential kernel ``amplitude * exp(-r^2 / (2 length^2))`` (positive definite).
@@ -60,10 +64,17 @@ class RBF(NamedTuple):
 
 
 def block_kernel(kernel, x_a, x_b):
-    """The 4x4 value/gradient block kernel of Eq. 40 built from ``kernel.value`` by autodiff.
+    """The 4x4 value/gradient block kernel of Eq. 40 at (3,) normalised points ``x_a``, ``x_b``.
 
-    Row/column order ``[l, n_x, n_y, n_z]``. ``x_a``, ``x_b``: (3,) normalised coordinates.
+    Uses the kernel's closed form (``kernel.blocks``) where it has one, else
+    :func:`autodiff_block_kernel`; the tests show the two agree. Row/column order ``[l, n_x, n_y, n_z]``.
     """
+    blocks = getattr(kernel, "blocks", None)
+    return blocks(x_a, x_b) if blocks is not None else autodiff_block_kernel(kernel, x_a, x_b)
+
+
+def autodiff_block_kernel(kernel, x_a, x_b):
+    """The block kernel of Eq. 40 built from ``kernel.value`` by autodiff (Eq. 42-44), any kernel."""
     value = kernel.value(x_a, x_b)
     d_b = jax.grad(kernel.value, argnums=1)(x_a, x_b)  # cov(l_a, n_b), Eq. 42
     d_a = jax.grad(kernel.value, argnums=0)(x_a, x_b)  # cov(n_a, l_b), Eq. 43

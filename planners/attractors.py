@@ -4,7 +4,9 @@ All functions act on ONE attractor (one finger); the planner vmaps over fingers 
 Positions in metres, world frame; normals unit, outward.
 
 Initialisation (Fig. 4): the ray from the fingertip to the object centre; the attractor starts
-where ``l`` first changes sign along it (coarse samples + bisection). If ``l`` never changes
+where ``l`` first changes sign along it (coarse samples + bisection). The ray ends at the GPIS's
+interior training point, which is the cloud centre unless that lies outside the object (see
+``gpis_jax.gpis``), so the ray always ends inside. If ``l`` never changes
 sign on the ray (the fingertip already inside the object, or a GPIS artefact), the fallback is
 the training surface point nearest to the ray, so the start is always a surface point.
 
@@ -40,7 +42,7 @@ def init_attractor(gpis, fingertip, surface_points, config: PlannerConfig):
 
     ``surface_points`` (m, 3): the GPIS training surface samples in metres (the fallback set).
     """
-    centre = gpis.centre
+    centre = gpis.interior
     t = jnp.linspace(0.0, 1.0, config.ray_samples, dtype=fingertip.dtype)
     ray = fingertip[None, :] + t[:, None] * (centre - fingertip)[None, :]
     values = jax.vmap(lambda p: gp.value(gpis, p))(ray)

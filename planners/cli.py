@@ -49,12 +49,8 @@ def cmd_sweep(args) -> int:
         config.planner.validate()
     check_writable(args.out, SWEEP_FILES, args.force)
     dtype = jnp.float64 if args.float64 else jnp.float32
-    if args.method == "baseline":
-        from .baseline import run_baseline_sweep
-
-        sweep = run_baseline_sweep(args.hand, args.object, config, scale=args.scale, dtype=dtype, progress=not args.quiet)
-    else:
-        sweep = run_sweep(args.hand, args.object, config, scale=args.scale, dtype=dtype, progress=not args.quiet)
+    sweep = run_sweep(args.hand, args.object, config, method=args.method, scale=args.scale, dtype=dtype,
+                      progress=not args.quiet)
     paths = write_sweep(sweep, args.out, force=args.force)
     s = sweep.summary
     print(f"{s['hand']['name']} x {s['object']['name']} ({s['method']}, {s['poses']} poses): "
@@ -85,7 +81,8 @@ def cmd_gpis(args) -> int:
 
 
 def cmd_hands(args) -> int:
-    from hands.spec import builtin_hands, describe_hand, load_hand
+    from hands.kinematics import describe_hand, load_hand
+    from hands.spec import builtin_hands
 
     if args.action == "show":
         if not args.name:

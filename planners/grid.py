@@ -53,7 +53,7 @@ def grid_angles(config: GridConfig):
 
 def fingertip_standoff(hand) -> float:
     """``d_tip``: the largest fingertip distance in front of the palm along the approach axis at q* (m)."""
-    tip_pos, _ = finger_fk(hand, jnp.asarray(hand.q_star))
+    tip_pos, _ = jax.jit(finger_fk)(hand, jnp.asarray(hand.q_star))
     return float(jnp.max(tip_pos @ jnp.asarray(hand.approach_axis)))
 
 
@@ -75,5 +75,5 @@ def palm_grid(hand, surface_points, centre, config: GridConfig = GridConfig()) -
     def orientation(d, u):
         return look_at_rotation(-d, u, approach_palm, up_palm) @ roll
 
-    palm_rot = np.asarray(jax.vmap(orientation)(jnp.asarray(direction, approach_palm.dtype), jnp.asarray(up, approach_palm.dtype)))
+    palm_rot = np.asarray(jax.jit(jax.vmap(orientation))(jnp.asarray(direction, approach_palm.dtype), jnp.asarray(up, approach_palm.dtype)))
     return PalmGrid(palm_pos=palm_pos, palm_rot=palm_rot, azimuth=azimuth, polar=polar, radius=radius)

@@ -82,6 +82,7 @@ EPSILON_JAX_ABS_TOL = 1e-6
 (float64, default settings, random 3- and 4-contact grasps, mu = 0.6, L = radius)."""
 
 _WRENCH_DIM = 6
+_QHULL_RELATIVE_TOL = 1e-12  # epsilon <= this * max|w| is reported as 0 (origin on the boundary)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -195,19 +196,23 @@ def _check_shapes(contact_points, inward_normals, centre):
         raise PointCloudError(f"centre must have shape (3,), got {np.shape(centre)}")
 
 
-def _is_concrete(x):
-    return not isinstance(x, jax.core.Tracer)
+def _concrete_value(x):
+    """``x`` as a numpy array, or None when it is a traced value (checked by the caller of jit)."""
+    try:
+        return np.asarray(x, dtype=np.float64)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return None
 
 
 def _check_parameters(torque_scale, mu, num_edges):
     if not isinstance(num_edges, (int, np.integer)) or isinstance(num_edges, bool) or num_edges < 3:
         raise ConfigError(f"num_edges must be an integer >= 3 (edges per friction cone), got {num_edges!r}")
-    if _is_concrete(mu):
-        mu_value = np.asarray(mu)
+    mu_value = _concrete_value(mu)
+    if mu_value is not None:
         if mu_value.shape != () or not np.isfinite(mu_value) or mu_value < 0:
             raise ConfigError(f"mu must be a finite scalar >= 0 (Coulomb friction coefficient), got {mu!r}")
-    if _is_concrete(torque_scale):
-        scale_value = np.asarray(torque_scale)
+    scale_value = _concrete_value(torque_scale)
+    if scale_value is not None:
         if scale_value.shape != () or not np.isfinite(scale_value) or scale_value <= 0:
             raise ConfigError(
                 "torque_scale must be a finite length > 0 in metres (the object's radius), "
@@ -259,7 +264,7 @@ def epsilon_qhull(
         return 0.0
     offsets = hull.equations[:, -1]  # facet: normal . x + offset <= 0 inside, |normal| = 1
     distance = float(np.min(-offsets))
-    return distance if distance > 1e-12 * scale else 0.0
+    return distance if distance > _QHULL_RELATIVE_TOL * scale else 0.0
 
 
 # --------------------------------------------------------------------------------------------------
@@ -291,45 +296,56 @@ def _row_norms(x):
     return jnp.sqrt(jnp.sum(x * x, axis=-1))
 
 
-def _polar_walk(wrenches, start, num_pivots):
-    """Vertex walk on ``P = {v : W v <= 1}`` from the unit direction ``start`` (6,).
+def _support_tolerance(wrenches):
+    """Support values at or below this count as "not positive": ``max(1e-12, 64 ulp) * max|w|``."""
+    scale = jnp.max(_row_norms(wrenches))
+    relative = max(_QHULL_RELATIVE_TOL, 64 * float(jnp.finfo(wrenches.dtype).eps))
+    return relative * jnp.where(scale > 0, scale, 1.0)
 
-    Returns ``(direction, unbounded)``: a unit direction (6,) whose support value upper-bounds
-    epsilon, and whether an unbounded ray of ``P`` was found (origin not strictly inside the GWS).
-    All arithmetic is on stop-gradient inputs; guards keep every value finite.
+
+def _polar_walk(wrenches, start, num_pivots):
+    """Vertex walk on the polar polytope ``P = {v : W v <= 1}`` from the unit direction ``start``.
+
+    ``wrenches`` W: (m, 6), stop-gradient. Phase 1 moves from the boundary point ``start / h(start)``
+    inside the active face along the projection of ``v`` (so ``|v|`` grows), adding one constraint
+    per step, to a vertex. Phase 2 pivots like the simplex method on the tableau ``T = W A^-1``
+    (``A``: the 6 active rows): of the 6 edges leaving the vertex, it follows the one whose far end
+    has the largest norm, while that norm grows. An edge with no blocking constraint is a ray of
+    ``P``, i.e. a direction ``g`` with ``W g <= 0``: a certificate that the origin is not strictly
+    inside the GWS.
+
+    Returns ``(direction, certificate, has_certificate)``: unit directions (6,) and a bool. The caller
+    evaluates the support function at both exactly, so tableau round-off can only cost optimality.
     """
     dtype = wrenches.dtype
     m = wrenches.shape[0]
     machine_eps = float(jnp.finfo(dtype).eps)
-    inverse_tol = 1e-6 if machine_eps < 1e-10 else 1e-2  # |A A^-1 - I| accepted (float64 / float32)
-    scale = jnp.max(_row_norms(wrenches))
-    scale = jnp.where(scale > 0, scale, 1.0)
-    tol = 256 * machine_eps * scale  # a support value below tol * |g| counts as <= 0
+    inverse_tol = 1e-6 if machine_eps < 1e-10 else 1e-2  # max |A A^-1 - I| accepted
+    tol = _support_tolerance(wrenches)
     big = jnp.asarray(jnp.finfo(dtype).max / 16, dtype)
-    ones = jnp.ones(_WRENCH_DIM, dtype)
+    eye = jnp.eye(_WRENCH_DIM, dtype=dtype)
+    # Fixed fallback direction inside the active face when v is orthogonal to it.
+    fallback = jnp.asarray([0.31, -0.47, 0.53, 0.29, -0.41, 0.37], dtype)
 
     support = wrenches @ start
     h0 = jnp.max(support)
     started = h0 > tol
     v = start / jnp.where(started, h0, 1.0)
-    first = jnp.argmax(support)
-    # Fixed fallback direction inside the active face when v is orthogonal to it.
-    fallback = jnp.asarray([0.31, -0.47, 0.53, 0.29, -0.41, 0.37], dtype)
-
-    # Phase 1: from the boundary point v (one active constraint) add constraints one by one,
-    # moving inside the active face along the projection of v (|v| increases) -> a vertex.
+    first = jnp.argmax(support).astype(jnp.int32)
+    first_norm = _row_norms(wrenches[first])
     basis = jnp.zeros((_WRENCH_DIM, _WRENCH_DIM), dtype).at[0].set(
-        wrenches[first] / jnp.where(_row_norms(wrenches[first]) > 0, _row_norms(wrenches[first]), 1.0)
+        wrenches[first] / jnp.where(first_norm > 0, first_norm, 1.0)
     )
     active = jnp.zeros(m, bool).at[first].set(True)
     indices = jnp.zeros(_WRENCH_DIM, jnp.int32).at[0].set(first)
+    certificate = jnp.zeros(_WRENCH_DIM, dtype)
 
-    def project(basis, x):
+    def project(basis, x):  # onto the null space of the (orthonormal) active rows, twice for accuracy
         x = x - basis.T @ (basis @ x)
         return x - basis.T @ (basis @ x)
 
     def phase1(i, state):
-        v, basis, active, indices, unbounded = state
+        v, basis, active, indices, certificate, found = state
         g = project(basis, v)
         alt = project(basis, fallback)
         alt = jnp.where(jnp.dot(alt, v) < 0, -alt, alt)
@@ -340,63 +356,76 @@ def _polar_walk(wrenches, start, num_pivots):
         slack = jnp.maximum(1.0 - wrenches @ v, 0.0)
         blocking = (~active) & (s > tol * g_norm) & has_direction
         ratio = jnp.where(blocking, slack / jnp.where(blocking, s, 1.0), big)
-        k = jnp.argmin(ratio)
+        k = jnp.argmin(ratio).astype(jnp.int32)
         blocked = jnp.any(blocking)
-        unbounded = unbounded | (has_direction & ~blocked)
+        ray = started & has_direction & ~blocked & ~found
+        certificate = jnp.where(ray, g / jnp.where(has_direction, g_norm, 1.0), certificate)
+        found = found | ray
         v = jnp.where(blocked, v + ratio[k] * g, v)
         row = project(basis, wrenches[k])
         row_norm = _row_norms(row)
-        independent = blocked & (row_norm > 1e-8 * scale)
+        independent = blocked & (row_norm > 1e-8 * first_norm)
         basis = basis.at[i + 1].set(jnp.where(independent, row / jnp.where(independent, row_norm, 1.0), 0.0))
         active = active.at[k].set(active[k] | blocked)
-        indices = indices.at[i + 1].set(jnp.where(blocked, k, indices[i + 1]).astype(indices.dtype))
-        return v, basis, active, indices, unbounded
+        indices = indices.at[i + 1].set(jnp.where(blocked, k, indices[i + 1]))
+        return v, basis, active, indices, certificate, found
 
-    v, basis, active, indices, unbounded = jax.lax.fori_loop(
-        0, _WRENCH_DIM - 1, phase1, (v, basis, active, indices, ~started)
+    v, _, active, indices, certificate, found = jax.lax.fori_loop(
+        0, _WRENCH_DIM - 1, phase1, (v, basis, active, indices, certificate, jnp.asarray(False))
     )
 
-    # Phase 2: vertex-to-vertex pivots; move to the neighbour of largest norm while it grows.
-    def vertex(indices):
-        rows = wrenches[indices]
-        inverse = jnp.linalg.inv(rows)
-        vertex_v = inverse @ ones
-        valid = (
-            jnp.all(jnp.isfinite(inverse))
-            & (jnp.max(jnp.abs(rows @ inverse - jnp.eye(_WRENCH_DIM, dtype=dtype))) < inverse_tol)
-        )
-        vertex_v = jnp.where(valid, vertex_v, 0.0)
-        inverse = jnp.where(valid, inverse, 0.0)
-        valid = valid & jnp.all(wrenches @ vertex_v <= 1.0 + 1e3 * machine_eps * (1.0 + scale * _row_norms(vertex_v)))
-        return vertex_v, inverse, valid
+    # Phase 2 on the tableau. A degenerate phase-1 end (singular A) skips it.
+    rows = wrenches[indices]
+    inverse = jnp.linalg.inv(rows)
+    valid = (
+        started
+        & ~found
+        & jnp.all(jnp.isfinite(inverse))
+        & (jnp.max(jnp.abs(rows @ jnp.where(jnp.isfinite(inverse), inverse, 0.0) - eye)) < inverse_tol)
+    )
+    inverse = jnp.where(valid, inverse, 0.0)
+    vertex = inverse @ jnp.ones(_WRENCH_DIM, dtype)
+    valid = valid & jnp.all(wrenches @ vertex <= 1.0 + 1e3 * machine_eps * (1.0 + first_norm * _row_norms(vertex)))
+    v = jnp.where(valid, vertex, v)
+    tableau = wrenches @ inverse  # (m, 6); column j = -W e_j for the edge e_j = -inverse[:, j]
 
     def phase2(_, state):
-        indices, best_v, unbounded, moving = state
-        vertex_v, inverse, valid = vertex(indices)
-        edges = -inverse  # column j: leave constraint indices[j], keep the other five tight
+        v, inverse, tableau, slack, indices, certificate, found, moving = state
         in_set = jnp.zeros(m, bool).at[indices].set(True)
-        s = wrenches @ edges  # (m, 6)
+        edges = -inverse
         edge_norms = _row_norms(edges.T)  # (6,)
-        slack = jnp.maximum(1.0 - wrenches @ vertex_v, 0.0)
-        blocking = (~in_set)[:, None] & (s > tol * edge_norms[None, :]) & (edge_norms[None, :] > 0)
+        s = -tableau  # (m, 6): W e_j
+        blocking = (~in_set)[:, None] & (s > tol * edge_norms[None, :])
         ratio = jnp.where(blocking, slack[:, None] / jnp.where(blocking, s, 1.0), big)
-        entering = jnp.argmin(ratio, axis=0)  # (6,)
+        entering = jnp.argmin(ratio, axis=0).astype(jnp.int32)  # (6,)
         step = jnp.min(ratio, axis=0)
         open_edge = ~jnp.any(blocking, axis=0) & (edge_norms > 0)
-        neighbours = vertex_v[:, None] + jnp.where(open_edge, 0.0, step)[None, :] * edges  # (6, 6) columns
-        neighbour_norms = jnp.where(open_edge, big, _row_norms(neighbours.T))
+        ray = moving & jnp.any(open_edge) & ~found
+        ray_edge = jnp.argmax(open_edge)
+        certificate = jnp.where(ray, edges[:, ray_edge] / jnp.where(ray, edge_norms[ray_edge], 1.0), certificate)
+        found = found | ray
+        neighbours = v[:, None] + jnp.where(open_edge, 0.0, step)[None, :] * edges  # (6, 6): columns
+        neighbour_norms = jnp.where(open_edge, -1.0, _row_norms(neighbours.T))
         leaving = jnp.argmax(neighbour_norms)
-        current_norm = _row_norms(vertex_v)
-        improve = valid & moving & (neighbour_norms[leaving] > current_norm * (1.0 + 1e3 * machine_eps)) & ~open_edge[leaving]
-        unbounded = unbounded | (valid & moving & jnp.any(open_edge))
-        best_v = jnp.where(valid & moving, vertex_v, best_v)
-        indices = jnp.where(improve, indices.at[leaving].set(entering[leaving].astype(indices.dtype)), indices)
-        return indices, best_v, unbounded, improve
+        k = entering[leaving]
+        improve = moving & ~found & (neighbour_norms[leaving] > _row_norms(v) * (1.0 + 1e3 * machine_eps))
+        # Simplex pivot on element (k, leaving): A' = A with row `leaving` replaced by w_k, so
+        # A'^-1 = A^-1 - A^-1[:, leaving] (T[k] - e_leaving) / T[k, leaving] and T' = W A'^-1.
+        pivot_row = tableau[k] - eye[leaving]
+        update = jnp.where(improve, 1.0, 0.0) / jnp.where(improve, tableau[k, leaving], 1.0)
+        inverse = inverse - update * inverse[:, leaving][:, None] * pivot_row[None, :]
+        tableau = tableau - update * tableau[:, leaving][:, None] * pivot_row[None, :]
+        slack = jnp.where(improve, jnp.maximum(slack - step[leaving] * s[:, leaving], 0.0), slack)
+        v = jnp.where(improve, neighbours[:, leaving], v)
+        indices = jnp.where(improve, indices.at[leaving].set(k), indices)
+        return v, inverse, tableau, slack, indices, certificate, found, improve
 
-    _, best_v, unbounded, _ = jax.lax.fori_loop(0, num_pivots + 1, phase2, (indices, v, unbounded, started))
-    best_norm = _row_norms(best_v)
-    direction = jnp.where(best_norm > 0, best_v / jnp.where(best_norm > 0, best_norm, 1.0), start)
-    return direction, unbounded
+    slack = jnp.maximum(1.0 - wrenches @ v, 0.0)
+    state = (v, inverse, tableau, slack, indices, certificate, found, valid)
+    v, _, _, _, _, certificate, found, _ = jax.lax.fori_loop(0, num_pivots, phase2, state)
+    v_norm = _row_norms(v)
+    direction = jnp.where(v_norm > 0, v / jnp.where(v_norm > 0, v_norm, 1.0), start)
+    return direction, certificate, found
 
 
 def epsilon_jax(
@@ -463,9 +492,13 @@ def epsilon_jax(
     frozen = jax.lax.stop_gradient(wrenches)
     starts = min(int(num_starts), directions.shape[0])
     _, best = jax.lax.top_k(-jax.lax.stop_gradient(sampled), starts)
-    refined_dirs, unbounded = jax.vmap(lambda d: _polar_walk(frozen, d, int(num_pivots)))(directions[best])
-    refined = jnp.max(jax.lax.stop_gradient(refined_dirs) @ wrenches.T, axis=-1)  # (starts,)
+    refined_dirs, certificates, certified = jax.vmap(lambda d: _polar_walk(frozen, d, int(num_pivots)))(
+        directions[best]
+    )
+    candidates = jax.lax.stop_gradient(jnp.concatenate([refined_dirs, certificates], axis=0))
+    refined = jnp.max(candidates @ wrenches.T, axis=-1)  # (2 * starts,): exact support values
+    refined = jnp.where(jnp.concatenate([jnp.ones(starts, bool), certified]), refined, jnp.inf)
 
     epsilon = jnp.minimum(jnp.min(sampled), jnp.min(refined))
-    closure = finite & (epsilon > 0) & ~jnp.any(unbounded)
+    closure = finite & (epsilon > _support_tolerance(frozen))
     return jnp.where(closure, epsilon, 0.0)

@@ -22,11 +22,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gpis_jax import files as rio
 from gpis_jax import gpis as gp
 from gpis_jax.objects import load_object, sample_surface
-from hands.spec import load_hand
+from hands.kinematics import load_hand
 
-from gpis_jax import files as rio
+
+from . import baseline
 from .config import Config
 from .grid import PalmGrid, palm_grid
 from .planner import REASONS, Problem, plan
@@ -80,9 +82,17 @@ def _statistics(values: np.ndarray) -> dict:
             "mean": float(values.mean()), "p90": float(np.percentile(values, 90)), "max": int(values.max())}
 
 
-def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, scale: float | None = None,
-              dtype=jnp.float32, progress: bool = True) -> Sweep:
-    """Plan from every pose of the grid in one batched run and evaluate the grasps."""
+METHODS = ("attractor", "baseline")
+
+
+def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, method: str = "attractor",
+              scale: float | None = None, dtype=jnp.float32, progress: bool = True) -> Sweep:
+    """Plan from every pose of the grid in one batched run and evaluate the grasps.
+
+    ``method``: ``"attractor"`` (the paper's planner) or ``"baseline"`` (joint-space search).
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     started = time.perf_counter()
     model, fit_report, samples, source = prepare_object(object_spec, config, scale, dtype)
     hand = load_hand(hand_spec)
@@ -100,7 +110,13 @@ def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, sc
             bar.set_postfix(step=iterations)
             bar.refresh()
 
-    states, timing = plan(problem, grid.palm_pos, grid.palm_rot, config.planner, progress=report)
+    if method == "baseline":
+        search_started = time.perf_counter()
+        states = baseline.search(problem, grid.palm_pos, grid.palm_rot, config.baseline, config.planner, progress=report)
+        jax.block_until_ready(states)
+        timing = {"compile_s": float("nan"), "run_s": time.perf_counter() - search_started, "iterations": 1}
+    else:
+        states, timing = plan(problem, grid.palm_pos, grid.palm_rot, config.planner, progress=report)
     if bar is not None:
         bar.close()
     result = summarize(problem, states, config.planner)
@@ -116,7 +132,7 @@ def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, sc
     summary = {
         "hand": {"name": hand.name, "dof": int(hand.q_star.shape[0]), "fingers": list(hand.finger_names)},
         "object": {"name": source.name, "source": str(source.source)},
-        "method": "attractor",
+        "method": method,
         "poses": batch,
         "success_rate": float(result.success.mean()),
         "collision_free_rate": float(result.collision_free.mean()),

@@ -1,0 +1,113 @@
+"""The joint-space-searching baseline (Sec. IV-C): fixed palm, fingers search their joint space.
+
+Like GraspIt!'s auto-close but over many closing directions: the palm stays at its initial pose;
+from the natural posture q*, the hand "closes" along ``num_directions`` random directions in joint
+space, ``q(t) = clip(q* + t d (q_upper - q_lower), limits)`` for ``t`` in [0, 1], each ``d`` a
+random unit vector (fixed seed). Fingers are independent chains when the palm is fixed, so each
+direction gives every finger one candidate: the first point along the path where its fingertip
+reaches the GPIS surface (``l`` changes sign; refined by bisection). A finger's contact is
+acceptable when its fingertip normal opposes the surface normal within ``normal_tol_deg`` (the
+attractor planner's threshold; the position is on the surface by construction, within
+``position_tol``). Per finger the candidate with the smallest normal error is kept; the grasp is
+feasible when every finger has an acceptable contact. Fingers whose tip starts inside the object
+have no candidate on that direction.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gpis_jax import gpis as gp
+from hands.kinematics import fingertip_frames
+
+from .config import BaselineConfig, PlannerConfig
+from .planner import CONVERGED, MAX_STEPS, PlannerState, Problem
+
+
+def closing_directions(dof: int, config: BaselineConfig) -> np.ndarray:
+    """Random unit directions in joint space (num_directions, dof), fixed seed."""
+    rng = np.random.default_rng(config.seed)
+    directions = rng.normal(size=(config.num_directions, dof))
+    return directions / np.linalg.norm(directions, axis=1, keepdims=True)
+
+
+def _close_along(problem: Problem, palm_pos, palm_rot, direction, config: BaselineConfig):
+    """One closing direction: per finger (contact q, found, normal error (rad), contact point).
+
+    Each finger f moves along its own part of ``direction`` with its own parameter ``t[f]``: the
+    fingers are independent chains, so one FK evaluates all of them at their own ``t``.
+    """
+    hand, gpis = problem.hand, problem.gpis
+    n = len(hand.finger_dof)
+    finger_of_joint = jnp.asarray(np.repeat(np.arange(n), hand.finger_dof))
+    span = hand.q_upper - hand.q_lower
+
+    def joints(t_fingers):
+        return jnp.clip(hand.q_star + t_fingers[finger_of_joint] * direction * span, hand.q_lower, hand.q_upper)
+
+    def tip_values(t_fingers):
+        tips, _ = fingertip_frames(hand, palm_pos, palm_rot, joints(t_fingers))
+        return jax.vmap(lambda p: gp.value(gpis, p))(tips)
+
+    ts = jnp.linspace(0.0, 1.0, config.closing_steps, dtype=palm_pos.dtype)
+    values = jax.vmap(lambda t: tip_values(jnp.full((n,), t)))(ts)  # (T, n)
+    crossing = (values[:-1] > 0) & (values[1:] <= 0)  # (T-1, n)
+    found = jnp.any(crossing, axis=0) & (values[0] > 0)
+    first = jnp.argmax(crossing, axis=0)
+
+    def bisect(_, bounds):
+        lo, hi = bounds
+        mid = 0.5 * (lo + hi)
+        outside = tip_values(mid) > 0
+        return jnp.where(outside, mid, lo), jnp.where(outside, hi, mid)
+
+    _, t_contact = jax.lax.fori_loop(0, 20, bisect, (ts[first], ts[first + 1]))
+    q_contact = joints(t_contact)
+    tips, tip_normals = fingertip_frames(hand, palm_pos, palm_rot, q_contact)
+    surface_normals = jax.vmap(lambda p: gp.surface(gpis, p)[1])(tips)
+    normal_error = jnp.arccos(jnp.clip(jnp.sum(tip_normals * -surface_normals, axis=-1), -1.0, 1.0))
+    return q_contact, found, jnp.where(found, normal_error, jnp.pi), tips
+
+
+def baseline_search(problem: Problem, palm_pos, palm_rot, directions, config: BaselineConfig, planner: PlannerConfig):
+    """Search for ONE palm pose. Returns a :class:`PlannerState`-shaped final state (reason
+    CONVERGED when feasible, MAX_STEPS when the search found no feasible grasp)."""
+    hand = problem.hand
+    q_all, found, error, tips = jax.vmap(
+        lambda d: _close_along(problem, palm_pos, palm_rot, d, config))(directions)  # (D, ...)
+    best = jnp.argmin(error, axis=0)  # per finger, (n,)
+    n = best.shape[0]
+    finger_of_joint = jnp.asarray(np.repeat(np.arange(n), hand.finger_dof))
+    q = q_all[best[finger_of_joint], jnp.arange(q_all.shape[1])]
+    best_error = error[best, jnp.arange(n)]
+    best_found = found[best, jnp.arange(n)]
+    contacts = tips[best, jnp.arange(n)]
+    feasible = jnp.all(best_found & (best_error < jnp.deg2rad(planner.normal_tol_deg)))
+    steps = jnp.asarray(directions.shape[0] * config.closing_steps, jnp.int32)
+    return PlannerState(
+        palm_pos=palm_pos, palm_rot=palm_rot, q=q, attractors=contacts, steps=steps, done=jnp.ones((), bool),
+        reason=jnp.where(feasible, CONVERGED, MAX_STEPS).astype(jnp.int32), stall=jnp.zeros((), jnp.int32),
+        position_error=jnp.zeros(n, palm_pos.dtype), normal_error=best_error, surface_error=jnp.zeros(n, palm_pos.dtype),
+    )
+
+
+_search_batch = jax.jit(
+    lambda problem, palm_pos, palm_rot, directions, config, planner: jax.vmap(
+        lambda p, r: baseline_search(problem, p, r, directions, config, planner))(palm_pos, palm_rot),
+    static_argnums=(4, 5),
+)
+
+
+def search(problem: Problem, palm_pos, palm_rot, config: BaselineConfig, planner: PlannerConfig, chunk: int = 50, progress=None):
+    """The baseline for a batch of palm poses (B, 3), (B, 3, 3), in chunks of ``chunk`` poses."""
+    dtype = problem.gpis.centre.dtype
+    directions = jnp.asarray(closing_directions(problem.hand.q_star.shape[0], config), dtype)
+    parts = []
+    for start in range(0, len(palm_pos), chunk):
+        parts.append(_search_batch(problem, jnp.asarray(palm_pos[start:start + chunk], dtype),
+                                   jnp.asarray(palm_rot[start:start + chunk], dtype), directions, config, planner))
+        if progress is not None:
+            progress(min(start + chunk, len(palm_pos)), 0)
+    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *parts)

@@ -21,6 +21,7 @@ class PlannerConfig:
     """Gains and thresholds of the attractor planner (Sec. III-C, III-D)."""
 
     max_steps: int = 2000  # iteration cap per pose
+    jacobian: str = "geometric"  # finger Jacobian: "geometric" (MJX joint axes) or "autodiff" (jacfwd through MJX); equal to 1e-12
     chunk_steps: int = 100  # steps per jitted call between progress updates (no effect on results)
     alpha: float = 0.5  # weight of the primary task, Eq. 21
     beta: float = 0.2  # weight of the null-space secondary task, Eq. 21
@@ -43,6 +44,7 @@ class PlannerConfig:
     bisection_steps: int = 30  # bisection refinements of the ray crossing
 
     def validate(self, section: str = "planner") -> None:
+        require(self.jacobian in ("geometric", "autodiff"), section, f"jacobian must be 'geometric' or 'autodiff', got {self.jacobian!r}")
         require(self.max_steps >= 1 and self.chunk_steps >= 1, section, "max_steps and chunk_steps must be >= 1")
         for name in ("alpha", "beta", "k_tan", "k_nml"):
             require(getattr(self, name) >= 0, section, f"{name} must be >= 0")

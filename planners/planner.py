@@ -32,7 +32,7 @@ import numpy as np
 
 from gpis_jax import gpis as gp
 from gpis_jax.safe_math import safe_norm
-from hands.kinematics import fingertip_frames, hand_jacobian
+from hands.kinematics import fingertip_frames, fingertip_frames_and_jacobian
 from hands.se3 import integrate_palm_pose, orthonormalize
 
 from . import attractors as att
@@ -108,7 +108,8 @@ class StepInfo(NamedTuple):
 def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
     """One planning step for ONE pose: returns ``(new_state, StepInfo of the state before)``."""
     hand, gpis = problem.hand, problem.gpis
-    tip_pos, tip_normal = fingertip_frames(hand, state.palm_pos, state.palm_rot, state.q)
+    tip_pos, tip_normal, hand_jac = fingertip_frames_and_jacobian(
+        hand, state.palm_pos, state.palm_rot, state.q, config.jacobian)
     surface = jax.vmap(lambda p: gp.surface_derivatives(gpis, p))(state.attractors)
     target_normal = -surface.normal
     deviation = task_deviation(tip_pos, tip_normal, state.attractors, target_normal)  # Eq. 16-17
@@ -122,7 +123,7 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
     )
 
     velocity = ik_velocity(
-        hand_jacobian(hand, state.palm_pos, state.palm_rot, state.q), deviation, tip_pos, tip_normal,
+        hand_jac, deviation, tip_pos, tip_normal,
         target_normal, state.q, hand.q_lower, hand.q_upper, hand.q_star, gpis.centre, config,
     )
     palm_pos, palm_rot = integrate_palm_pose(state.palm_pos, state.palm_rot, velocity[:6])

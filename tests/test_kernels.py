@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gpis_jax.kernels import RBF, ThinPlate, block_kernel, thin_plate_blocks_closed_form, thin_plate_blocks_dx_closed_form
+from gpis_jax.kernels import RBF, ThinPlate, autodiff_block_kernel, block_kernel, thin_plate_blocks_closed_form, thin_plate_blocks_dx_closed_form
 from gpis_jax.safe_math import safe_norm, safe_normalize
 
 PSI = 1.9

@@ -1,0 +1,200 @@
+"""The planner: Jacobians vs autodiff, the IK and attractor steps, the loop, batching, safety."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gpis_jax import gpis as gp
+from gpis_jax.objects import load_object, sample_surface
+from hands.kinematics import fingertip_frames, hand_jacobian, load_hand
+from hands.se3 import integrate_palm_pose, orthonormalize, so3_exp
+from planners import attractors as att
+from planners.config import GridConfig, PlannerConfig
+from planners.grid import palm_grid
+from planners.ik import damped_pinv, ik_velocity, task_deviation, task_jacobian, task_value
+from planners.planner import CONVERGED, Problem, advance, initial_states, plan, plan_step, plan_trace
+
+CONFIG = PlannerConfig(max_steps=400, chunk_steps=400)
+# Eager MJX is slow op-by-op dispatch: jit what the tests call directly.
+frames_jit = jax.jit(fingertip_frames)
+jacobian_jit = jax.jit(hand_jacobian)
+
+
+@pytest.fixture(scope="module")
+def dora():
+    return load_hand("dora")
+
+
+@pytest.fixture(scope="module")
+def sphere_problem(dora):
+    samples = sample_surface(load_object("sphere"), count=60, seed=0)
+    model, _ = gp.fit(samples.points, samples.normals)
+    return Problem(hand=dora, gpis=model, surface_points=jnp.asarray(samples.points)), samples
+
+
+@pytest.fixture(scope="module")
+def sphere_grid(sphere_problem):
+    problem, samples = sphere_problem
+    return palm_grid(problem.hand, samples.points, np.asarray(problem.gpis.centre), GridConfig(num_azimuth=4, num_polar=4))
+
+
+def random_configuration(hand, seed):
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(np.asarray(hand.q_lower), np.asarray(hand.q_upper))
+    rot = np.asarray(so3_exp(jnp.asarray(rng.normal(size=3))))
+    return jnp.asarray(rng.normal(size=3) * 0.1), jnp.asarray(rot), jnp.asarray(q)
+
+
+def test_task_jacobian_eq51_52_equals_autodiff(dora):
+    palm_pos, palm_rot, q = random_configuration(dora, 0)
+    target_normal = jnp.asarray(np.random.default_rng(1).normal(size=(dora.n_fingers, 3)))
+    target_normal = target_normal / jnp.linalg.norm(target_normal, axis=1, keepdims=True)
+
+    def task_of_control(control):
+        pos, rot = integrate_palm_pose(palm_pos, palm_rot, control[:6])
+        tips, normals = fingertip_frames(dora, pos, rot, q + control[6:])
+        return task_value(tips, normals, target_normal)
+
+    autodiff = jax.jit(jax.jacfwd(task_of_control))(jnp.zeros(6 + dora.dof))
+    _, normals = frames_jit(dora, palm_pos, palm_rot, q)
+    closed = task_jacobian(normals, target_normal) @ jacobian_jit(dora, palm_pos, palm_rot, q)
+    np.testing.assert_allclose(closed, autodiff, atol=1e-9)
+
+
+def test_attractor_derivatives_are_world_unit_jacfwd(sphere_problem):
+    problem, samples = sphere_problem
+    point = jnp.asarray(samples.points[5] * 1.05)
+    surface = gp.surface_derivatives(problem.gpis, point)
+    np.testing.assert_allclose(surface.dl_dp, jax.grad(lambda p: gp.mean(problem.gpis, p)[0])(point), rtol=1e-9)
+    np.testing.assert_allclose(surface.dn_dp, jax.jacfwd(lambda p: gp.surface(problem.gpis, p)[1])(point), atol=1e-7)
+
+
+def test_damped_pinv_matches_pinv_away_from_singularities():
+    rng = np.random.default_rng(2)
+    matrix = jnp.asarray(rng.normal(size=(12, 14)))
+    np.testing.assert_allclose(damped_pinv(matrix, 1e-12), np.linalg.pinv(np.asarray(matrix)), atol=1e-8)
+
+
+def test_null_space_leaves_primary_task_unchanged(dora):
+    palm_pos, palm_rot, q = random_configuration(dora, 3)
+    tips, normals = frames_jit(dora, palm_pos, palm_rot, q)
+    target_normal = -normals
+    jacobian = task_jacobian(normals, target_normal) @ jacobian_jit(dora, palm_pos, palm_rot, q)
+    pinv = damped_pinv(jacobian, 1e-10)
+    desired = jnp.asarray(np.random.default_rng(4).normal(size=6 + dora.dof))
+    projected = desired - pinv @ (jacobian @ desired)
+    assert float(jnp.linalg.norm(jacobian @ projected)) < 1e-6 * float(jnp.linalg.norm(desired))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_ik_step_reduces_task_deviation(dora, seed):
+    palm_pos, palm_rot, q = random_configuration(dora, 10 + seed)
+    q = jnp.clip(q, dora.q_lower + 0.1, dora.q_upper - 0.1)
+    tips, normals = frames_jit(dora, palm_pos, palm_rot, q)
+    rng = np.random.default_rng(seed)
+    targets = tips + jnp.asarray(rng.normal(size=tips.shape) * 0.01)
+    target_normal = normals + jnp.asarray(rng.normal(size=normals.shape) * 0.3)
+    target_normal = target_normal / jnp.linalg.norm(target_normal, axis=1, keepdims=True)
+    before = task_deviation(tips, normals, targets, target_normal)
+    config = dataclasses.replace(CONFIG, alpha=0.2, beta=0.0)
+    step = ik_velocity(jacobian_jit(dora, palm_pos, palm_rot, q), before, tips, normals, target_normal, q,
+                       dora.q_lower, dora.q_upper, dora.q_star, jnp.zeros(3), config)
+    pos, rot = integrate_palm_pose(palm_pos, palm_rot, step[:6])
+    tips2, normals2 = frames_jit(dora, pos, rot, jnp.clip(q + step[6:], dora.q_lower, dora.q_upper))
+    after = task_deviation(tips2, normals2, targets, target_normal)
+    assert float(jnp.linalg.norm(after)) < float(jnp.linalg.norm(before))
+
+
+def test_se3_integration_stays_orthonormal():
+    rot = jnp.eye(3)
+    pos = jnp.zeros(3)
+    rng = np.random.default_rng(0)
+    for twist in rng.normal(size=(500, 6)) * 0.2:
+        pos, rot = integrate_palm_pose(pos, rot, jnp.asarray(twist))
+    np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-10)
+    assert float(jnp.linalg.det(rot)) == pytest.approx(1.0, abs=1e-10)
+    drifted = rot + 1e-3 * jnp.asarray(rng.normal(size=(3, 3)))
+    fixed = orthonormalize(drifted)
+    np.testing.assert_allclose(fixed.T @ fixed, np.eye(3), atol=1e-12)
+
+
+def test_attractor_init_lands_on_surface_along_ray(sphere_problem):
+    problem, _ = sphere_problem
+    tip = problem.gpis.centre + jnp.array([0.1, 0.02, -0.01])
+    start = att.init_attractor(problem.gpis, tip, problem.surface_points, CONFIG)
+    assert abs(float(gp.value(problem.gpis, start))) < 1e-4
+    direction = (tip - problem.gpis.centre) / jnp.linalg.norm(tip - problem.gpis.centre)
+    offset = start - problem.gpis.centre
+    np.testing.assert_allclose(offset / jnp.linalg.norm(offset), direction, atol=1e-6)
+    assert float(jnp.linalg.norm(offset)) == pytest.approx(0.04, abs=1.5e-3)  # sphere radius
+    inside = att.init_attractor(problem.gpis, problem.gpis.centre + 0.001, problem.surface_points, CONFIG)
+    assert np.all(np.isfinite(inside))  # fallback: the nearest surface sample
+
+
+def test_attractor_slides_to_opposing_normal_on_sphere(sphere_problem):
+    problem, _ = sphere_problem
+    fingertip_normal = jnp.array([0.0, 0.0, -1.0])  # pushing down: the attractor should go to the top
+    point = problem.gpis.centre + 0.04 * jnp.array([0.6, 0.0, 0.8])
+    config = dataclasses.replace(CONFIG, max_attractor_step=0.002)
+    for _ in range(200):
+        point = point + att.attractor_velocity(gp.surface_derivatives(problem.gpis, point), fingertip_normal, config)
+    top = problem.gpis.centre + jnp.array([0.0, 0.0, 0.04])
+    assert float(jnp.linalg.norm(point - top)) < 3e-3
+    assert float(jnp.dot(gp.surface(problem.gpis, point)[1], fingertip_normal)) < -0.99
+
+
+def test_plans_converge_on_sphere_with_opposing_normals(sphere_problem, sphere_grid):
+    problem, _ = sphere_problem
+    states, _ = plan(problem, sphere_grid.palm_pos, sphere_grid.palm_rot, CONFIG)
+    converged = np.asarray(states.reason) == CONVERGED
+    assert converged.mean() >= 0.75
+    tips, normals = jax.jit(jax.vmap(lambda p, r, q: fingertip_frames(problem.hand, p, r, q)))(states.palm_pos, states.palm_rot, states.q)
+    surface_normals = jax.jit(jax.vmap(jax.vmap(lambda p: gp.surface(problem.gpis, p)[1])))(states.attractors)
+    cosine = np.sum(np.asarray(normals) * np.asarray(surface_normals), axis=-1)[converged]
+    assert np.all(cosine < -np.cos(np.deg2rad(CONFIG.normal_tol_deg)))
+    radius = np.linalg.norm(np.asarray(tips) - np.asarray(problem.gpis.centre), axis=-1)[converged]
+    np.testing.assert_allclose(radius, 0.04, atol=CONFIG.position_tol + 1.5e-3)
+    q = np.asarray(states.q)
+    assert np.all(q >= np.asarray(problem.hand.q_lower) - 1e-12) and np.all(q <= np.asarray(problem.hand.q_upper) + 1e-12)
+
+
+def test_batched_equals_sequential(sphere_problem, sphere_grid):
+    problem, _ = sphere_problem
+    config = dataclasses.replace(CONFIG, max_steps=60, chunk_steps=60)
+    states = initial_states(problem, sphere_grid.palm_pos[:8], sphere_grid.palm_rot[:8], config)
+    batched, _ = jax.jit(advance, static_argnums=(2, 3))(states, problem, config, 60)
+    step = jax.jit(lambda s: plan_step(s, problem, config)[0])
+    for i in range(8):
+        single = jax.tree_util.tree_map(lambda x: x[i], states)
+        for _ in range(60):
+            single = step(single)
+        for got, expected in zip(jax.tree_util.tree_leaves(single), jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda x: x[i], batched))):
+            np.testing.assert_allclose(np.asarray(got), np.asarray(expected), rtol=1e-7, atol=1e-9)
+
+
+def test_trace_records_decreasing_deviation(sphere_problem, sphere_grid):
+    problem, _ = sphere_problem
+    final, infos = plan_trace(problem, sphere_grid.palm_pos[5], sphere_grid.palm_rot[5], CONFIG, num_steps=150)
+    assert infos.tip_pos.shape == (150, problem.hand.n_fingers, 3)
+    assert infos.q.shape == (150, problem.hand.dof)
+    assert infos.position_error[-1].mean() < infos.position_error[0].mean()
+    assert np.all(np.isfinite(infos.attractors))
+
+
+@pytest.mark.parametrize("where", ["centre", "far", "training_point"])
+def test_step_is_finite_in_degenerate_places(sphere_problem, where):
+    problem, samples = sphere_problem
+    hand = problem.hand
+    centre = np.asarray(problem.gpis.centre)
+    palm = {"centre": centre, "far": centre + np.array([5.0, 0, 0]), "training_point": samples.points[0]}[where]
+    states = initial_states(problem, palm[None], np.eye(3)[None], CONFIG)
+    if where == "training_point":
+        states = states._replace(attractors=jnp.broadcast_to(jnp.asarray(samples.points[0]), states.attractors.shape))
+    step = jax.jit(jax.vmap(lambda s: plan_step(s, problem, CONFIG)[0]))
+    for _ in range(20):
+        states = step(states)
+    for leaf in jax.tree_util.tree_leaves(states):
+        assert np.all(np.isfinite(np.asarray(leaf, dtype=float)))

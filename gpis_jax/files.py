@@ -14,8 +14,10 @@ from gpis_jax.errors import ResultExistsError
 
 
 def check_writable(out_dir: str | Path, names, force: bool) -> Path:
-    """Create ``out_dir`` if needed; refuse (ResultExistsError) if any of ``names`` exists there
-    unless ``force``. Call this BEFORE doing the work, so a refusal costs nothing."""
+    """Refuse (ResultExistsError) if any of ``names`` exists in ``out_dir`` unless ``force``.
+
+    Call this BEFORE doing the work, so a refusal costs nothing; the directory itself is created
+    only when the files are written (:func:`write_all`), so a failed run leaves nothing behind."""
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ResultExistsError(f"--out {out} exists and is not a directory")
@@ -24,7 +26,6 @@ def check_writable(out_dir: str | Path, names, force: bool) -> Path:
         raise ResultExistsError(
             f"{out} already holds {', '.join(existing)}; pass --force to overwrite, or choose another --out"
         )
-    out.mkdir(parents=True, exist_ok=True)
     return out
 
 

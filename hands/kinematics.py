@@ -11,16 +11,19 @@ the hand's constants are cast to it). Hand q order: fingers in spec order, joint
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
-
+import io
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+
+with contextlib.redirect_stdout(io.StringIO()):  # mjx prints "Failed to import warp": harmless, no Warp backend
+    from mujoco import mjx
 
 from gpis_jax.errors import HandSpecError
 from gpis_jax.safe_math import skew

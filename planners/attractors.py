@@ -30,6 +30,7 @@ from gpis_jax import gpis as gp
 from gpis_jax.safe_math import safe_norm
 
 from .config import PlannerConfig
+from .ik import damped_pinv
 
 
 def _clip_norm(vector, max_norm):
@@ -67,12 +68,6 @@ def init_attractor(gpis, fingertip, surface_points, config: PlannerConfig):
     return jnp.where(found, on_ray, nearest)
 
 
-def damped_pinv_apply(matrix, vector, damping):
-    """``A^T (A A^T + damping I)^-1 b`` via a Cholesky solve: the damped least-squares step."""
-    gram = matrix @ matrix.T + damping * jnp.eye(matrix.shape[0], dtype=matrix.dtype)
-    return matrix.T @ jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(gram), vector)
-
-
 def attractor_velocity(surface: gp.SurfaceDerivatives, fingertip_normal, config: PlannerConfig):
     """One step of the attractor (3,) in metres: Eq. 34 (tangential) + Eq. 36 (normal, Newton).
 
@@ -81,7 +76,7 @@ def attractor_velocity(surface: gp.SurfaceDerivatives, fingertip_normal, config:
     normal = surface.normal
     tangent_projector = jnp.eye(3, dtype=normal.dtype) - jnp.outer(normal, normal)
     normal_error = -fingertip_normal - normal  # drives n_att toward -n_fin
-    v_tan = config.k_tan * damped_pinv_apply(surface.dn_dp, normal_error, config.attractor_damping)  # Eq. 34
+    v_tan = config.k_tan * damped_pinv(surface.dn_dp, config.attractor_damping) @ normal_error  # Eq. 34
     v_tan = tangent_projector @ v_tan
     slope = jnp.dot(normal, surface.dl_dp)
     slope = jnp.where(jnp.abs(slope) > 1e-9, slope, 1e-9)

@@ -88,7 +88,8 @@ def baseline_search(problem: Problem, palm_pos, palm_rot, directions, config: Ba
     steps = jnp.asarray(directions.shape[0] * config.closing_steps, jnp.int32)
     return PlannerState(
         palm_pos=palm_pos, palm_rot=palm_rot, q=q, attractors=contacts, steps=steps, done=jnp.ones((), bool),
-        reason=jnp.where(feasible, CONVERGED, MAX_STEPS).astype(jnp.int32), stall=jnp.zeros((), jnp.int32),
+        reason=jnp.where(feasible, CONVERGED, MAX_STEPS).astype(jnp.int32),
+        window_palm_pos=palm_pos, window_q=q, window_attractors=contacts,
         position_error=jnp.zeros(n, palm_pos.dtype), normal_error=best_error, surface_error=jnp.zeros(n, palm_pos.dtype),
     )
 

@@ -24,12 +24,13 @@ class PlannerConfig:
     jacobian: str = "geometric"  # finger Jacobian: "geometric" (MJX joint axes) or "autodiff" (jacfwd through MJX); equal to 1e-12
     chunk_steps: int = 100  # steps per jitted call between progress updates (no effect on results)
     alpha: float = 0.5  # weight of the primary task, Eq. 21
-    beta: float = 0.2  # weight of the null-space secondary task, Eq. 21
+    beta: float = 0.05  # weight of the null-space secondary task, Eq. 21
     damping: float = 1e-4  # lambda of the damped least-squares J^T (J J^T + lambda I)^-1
     max_palm_step: float = 0.004  # largest palm translation per step (m)
     max_palm_rotation_step: float = 0.04  # largest palm rotation per step (rad)
     max_joint_step: float = 0.05  # largest joint change per step (rad)
     joint_limit_margin: float = 1e-3  # a joint within this of a limit counts as "at the limit" (rad)
+    joint_limit_rule: str = "paper"  # "paper": zero the J column of a joint at a limit; "one_sided": only if the step pushes it outward
     k_tan: float = 0.5  # tangential attractor gain, Eq. 34
     k_nml: float = 0.5  # normal (Newton) attractor gain, Eq. 36
     attractor_damping: float = 1.0  # damping of the dn/dp pseudo-inverse in Eq. 34 (1/m^2)
@@ -37,20 +38,21 @@ class PlannerConfig:
     position_tol: float = 0.002  # converged: every fingertip within this of its attractor (m)
     normal_tol_deg: float = 10.0  # converged: every fingertip normal within this of -n_att (deg)
     surface_tol: float = 0.001  # converged: every attractor within this of the GPIS zero level (m)
-    stall_steps: int = 100  # stalled: this many consecutive steps with negligible motion
-    stall_motion: float = 1e-5  # negligible motion per step (m for positions, rad for angles)
+    stall_steps: int = 100  # stall window: every this many steps the net motion since the last window is checked
+    stall_distance: float = 1e-3  # stalled: hand and attractors moved less than this net over a window (m for positions, rad for joints)
     penetration_tol: float = 0.003  # collision_free: deepest link penetration below this (m)
     ray_samples: int = 48  # samples along the fingertip-to-centre ray of the attractor init
     bisection_steps: int = 30  # bisection refinements of the ray crossing
 
     def validate(self, section: str = "planner") -> None:
         require(self.jacobian in ("geometric", "autodiff"), section, f"jacobian must be 'geometric' or 'autodiff', got {self.jacobian!r}")
+        require(self.joint_limit_rule in ("paper", "one_sided"), section, f"joint_limit_rule must be 'paper' or 'one_sided', got {self.joint_limit_rule!r}")
         require(self.max_steps >= 1 and self.chunk_steps >= 1, section, "max_steps and chunk_steps must be >= 1")
         for name in ("alpha", "beta", "k_tan", "k_nml"):
             require(getattr(self, name) >= 0, section, f"{name} must be >= 0")
         for name in ("damping", "attractor_damping", "max_palm_step", "max_palm_rotation_step",
                      "max_joint_step", "max_attractor_step", "position_tol", "normal_tol_deg",
-                     "surface_tol", "stall_motion"):
+                     "surface_tol", "stall_distance"):
             require(getattr(self, name) > 0, section, f"{name} must be > 0")
         require(self.stall_steps >= 1, section, "stall_steps must be >= 1")
         require(self.ray_samples >= 2 and self.bisection_steps >= 0, section, "ray_samples >= 2, bisection_steps >= 0")

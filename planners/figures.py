@@ -9,10 +9,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
 
-from .planner import CONVERGED, MAX_STEPS, STALLED  # noqa: E402
+from .planner import CONVERGED, STALLED  # noqa: E402
 
 OUTCOME_COLOURS = {"success, collision-free": "#1a9850", "success, link penetration": "#a6d96a",
-                   "converged, joints out of limits": "#fee08b", "stalled": "#f46d43", "max steps": "#d73027"}
+                   "converged, joints out of limits": "#fee08b", "stalled": "#f46d43", "max steps / numerical failure": "#d73027"}
 
 
 def outcome_codes(result) -> np.ndarray:
@@ -22,7 +22,6 @@ def outcome_codes(result) -> np.ndarray:
     codes[(result.reason == CONVERGED) & ~result.success] = 2
     codes[result.success & ~result.collision_free] = 1
     codes[result.collision_free] = 0
-    codes[(result.reason == MAX_STEPS)] = 4
     return codes
 
 

@@ -51,8 +51,14 @@ def _clip_norm(vector, max_norm):
 
 
 def damped_pinv(matrix, damping):
-    """Damped least-squares pseudo-inverse ``J^T (J J^T + damping I)^-1`` via Cholesky."""
-    gram = matrix @ matrix.T + damping * jnp.eye(matrix.shape[0], dtype=matrix.dtype)
+    """Damped least-squares pseudo-inverse ``J^T (J J^T + damping I)^-1`` via Cholesky.
+
+    A floor of ``10 eps tr(J J^T)`` is added to ``damping`` so that the Cholesky factorisation stays
+    well defined in float32 however large the entries of ``J`` grow.
+    """
+    gram = matrix @ matrix.T
+    floor = 10.0 * jnp.finfo(matrix.dtype).eps * jnp.trace(gram)
+    gram = gram + (damping + floor) * jnp.eye(matrix.shape[0], dtype=matrix.dtype)
     return cho_solve(cho_factor(gram), matrix).T
 
 
@@ -73,16 +79,28 @@ def ik_velocity(hand_jacobian, deviation, tip_pos, tip_normal, target_normal, q,
     """One IK update ``U`` (6 + dof,) by Eq. 21, with the joint-limit rule of Sec. III-C3.
 
     ``U = alpha J^+ dO + beta (I - J^+ J) U*``, ``J = J_task J_k`` (Eq. 19) with the columns of
-    joints at their limits set to zero; ``J^+`` is the damped least-squares inverse. The palm
+    joints at their limits set to zero; ``J^+`` is the damped least-squares inverse. With
+    ``joint_limit_rule = "paper"`` every joint within ``joint_limit_margin`` of a limit loses its
+    column; with ``"one_sided"`` only those the unconstrained step would push further out do (a
+    second solve), so a joint may leave its limit through the primary task too. The palm
     translation, palm rotation and each joint step are then clipped to their configured maxima.
     """
-    jacobian = task_jacobian(tip_normal, target_normal) @ hand_jacobian  # Eq. 19
-    blocked = joints_at_limit(q, q_lower, q_upper, config.joint_limit_margin)
-    column_mask = jnp.concatenate([jnp.ones(6, dtype=bool), ~blocked])
-    jacobian = jnp.where(column_mask[None, :], jacobian, 0.0)
-    pinv = damped_pinv(jacobian, config.damping)
+    full_jacobian = task_jacobian(tip_normal, target_normal) @ hand_jacobian  # Eq. 19
     desired = secondary_velocity(tip_pos, q, q_star, object_centre)
-    update = config.alpha * pinv @ deviation + config.beta * (desired - pinv @ (jacobian @ desired))  # Eq. 21
+
+    def solve(blocked):
+        column_mask = jnp.concatenate([jnp.ones(6, dtype=bool), ~blocked])
+        jacobian = jnp.where(column_mask[None, :], full_jacobian, 0.0)
+        pinv = damped_pinv(jacobian, config.damping)
+        return config.alpha * pinv @ deviation + config.beta * (desired - pinv @ (jacobian @ desired))  # Eq. 21
+
+    at_lower = q <= q_lower + config.joint_limit_margin
+    at_upper = q >= q_upper - config.joint_limit_margin
+    if config.joint_limit_rule == "paper":
+        update = solve(at_lower | at_upper)
+    else:  # "one_sided": block a joint at a limit only if the unconstrained step pushes it outward
+        free = solve(jnp.zeros_like(at_lower))
+        update = solve((at_lower & (free[6:] < 0)) | (at_upper & (free[6:] > 0)))
     linear = _clip_norm(update[:3], config.max_palm_step)
     angular = _clip_norm(update[3:6], config.max_palm_rotation_step)
     joints = jnp.clip(update[6:], -config.max_joint_step, config.max_joint_step)

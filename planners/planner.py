@@ -12,8 +12,11 @@ One planning step for ONE initial palm pose (Sec. III-D3, Fig. 6):
 
 Termination, recorded per pose as ``reason``: ``CONVERGED`` (every finger within ``position_tol``
 of its attractor, its normal within ``normal_tol_deg`` of ``-n_att``, and every attractor within
-``surface_tol`` of the zero level), ``STALLED`` (hand and attractor motion below ``stall_motion``
-for ``stall_steps`` consecutive steps: a local minimum, Sec. III-D3) or ``MAX_STEPS``.
+``surface_tol`` of the zero level), ``STALLED`` (the hand and the attractors moved less than
+``stall_distance`` net over the last ``stall_steps`` steps: a local minimum, Sec. III-D3; measuring
+the net motion over a window also catches plans that chatter in place, e.g. against a joint limit)
+or ``MAX_STEPS``. A safety net: a step whose result is not finite is discarded and the pose
+stops with ``NUMERICAL`` (counted as a failure), so no NaN/inf ever reaches the results.
 
 Batching: :func:`advance` steps a whole batch (``vmap`` of :func:`plan_step`) inside one
 ``lax.while_loop`` until every pose is done or ``num_steps`` steps have run. :func:`plan` calls it in
@@ -39,16 +42,17 @@ from . import attractors as att
 from .config import PlannerConfig
 from .ik import ik_velocity, task_deviation
 
-RUNNING, CONVERGED, STALLED, MAX_STEPS = 0, 1, 2, 3
-REASONS = {RUNNING: "running", CONVERGED: "converged", STALLED: "stalled", MAX_STEPS: "max_steps"}
+RUNNING, CONVERGED, STALLED, MAX_STEPS, NUMERICAL = 0, 1, 2, 3, 4
+REASONS = {RUNNING: "running", CONVERGED: "converged", STALLED: "stalled", MAX_STEPS: "max_steps",
+           NUMERICAL: "numerical_failure"}
 
 
 class PlannerState(NamedTuple):
     """State of ONE plan (add a leading batch axis for a batch).
 
     palm_pos (3,) m and palm_rot (3, 3), world frame; q (dof,) rad; attractors (n, 3) m, world;
-    steps: planning steps taken; done; reason (see module); stall: consecutive steps without
-    motion; position_error (n,) m; normal_error (n,) rad; surface_error (n,) m: the last measured
+    steps: planning steps taken; done; reason (see module); window_palm_pos, window_q,
+    window_attractors: the state at the start of the current stall window; position_error (n,) m; normal_error (n,) rad; surface_error (n,) m: the last measured
     deviations (at the final state once done).
     """
 
@@ -59,7 +63,9 @@ class PlannerState(NamedTuple):
     steps: jax.Array
     done: jax.Array
     reason: jax.Array
-    stall: jax.Array
+    window_palm_pos: jax.Array
+    window_q: jax.Array
+    window_attractors: jax.Array
     position_error: jax.Array
     normal_error: jax.Array
     surface_error: jax.Array
@@ -77,6 +83,17 @@ class Problem(NamedTuple):
     surface_points: jax.Array
 
 
+def make_problem(hand, gpis: gp.GPIS, surface_points, dtype=jnp.float32) -> Problem:
+    """A :class:`Problem` with every floating array (hand limits and axes, GPIS, samples) in ``dtype``."""
+    def cast(leaf):
+        if isinstance(leaf, (jax.Array, np.ndarray)) and jnp.issubdtype(leaf.dtype, jnp.floating):
+            return jnp.asarray(leaf, dtype)
+        return leaf
+
+    return Problem(hand=jax.tree_util.tree_map(cast, hand), gpis=gpis.astype(dtype),
+                   surface_points=jnp.asarray(surface_points, dtype))
+
+
 def init_state(problem: Problem, palm_pos, palm_rot, q, config: PlannerConfig) -> PlannerState:
     """The state before the first step: attractors placed by the ray rule (Fig. 4)."""
     tip_pos, _ = fingertip_frames(problem.hand, palm_pos, palm_rot, q)
@@ -86,7 +103,7 @@ def init_state(problem: Problem, palm_pos, palm_rot, q, config: PlannerConfig) -
     return PlannerState(
         palm_pos=palm_pos, palm_rot=palm_rot, q=q, attractors=attractors,
         steps=jnp.zeros((), jnp.int32), done=jnp.zeros((), bool), reason=jnp.zeros((), jnp.int32),
-        stall=jnp.zeros((), jnp.int32), position_error=jnp.full((n,), jnp.inf, dtype),
+        window_palm_pos=palm_pos, window_q=q, window_attractors=attractors, position_error=jnp.full((n,), jnp.inf, dtype),
         normal_error=jnp.full((n,), jnp.pi, dtype), surface_error=jnp.full((n,), jnp.inf, dtype),
     )
 
@@ -132,13 +149,13 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
     attractor_step = jax.vmap(lambda s, n: att.attractor_velocity(s, n, config))(surface, tip_normal)
     attractors = state.attractors + attractor_step
 
-    motion = jnp.max(jnp.concatenate([
-        safe_norm(velocity[:3])[None], safe_norm(velocity[3:6])[None], jnp.abs(q - state.q),
-        safe_norm(attractor_step),
-    ]))
-    stall = jnp.where(motion < config.stall_motion, state.stall + 1, 0)
     steps = state.steps + 1
-    stalled = stall >= config.stall_steps
+    window_end = steps % config.stall_steps == 0
+    net_motion = jnp.max(jnp.concatenate([
+        safe_norm(palm_pos - state.window_palm_pos)[None], jnp.abs(q - state.window_q),
+        safe_norm(attractors - state.window_attractors),
+    ]))
+    stalled = window_end & (net_motion < config.stall_distance)
     capped = steps >= config.max_steps
     reason = jnp.where(converged, CONVERGED, jnp.where(stalled, STALLED, jnp.where(capped, MAX_STEPS, RUNNING)))
     moved = PlannerState(
@@ -149,9 +166,14 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
         steps=jnp.where(converged, state.steps, steps),
         done=reason != RUNNING,
         reason=reason.astype(jnp.int32),
-        stall=stall.astype(jnp.int32),
+        window_palm_pos=jnp.where(window_end, palm_pos, state.window_palm_pos),
+        window_q=jnp.where(window_end, q, state.window_q),
+        window_attractors=jnp.where(window_end, attractors, state.window_attractors),
         position_error=position_error, normal_error=normal_error, surface_error=surface_error,
     )
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in (moved.palm_pos, moved.palm_rot, moved.q, moved.attractors)]))
+    failed = state._replace(done=jnp.ones((), bool), reason=jnp.asarray(NUMERICAL, jnp.int32), steps=steps)
+    moved = jax.tree_util.tree_map(lambda good, bad: jnp.where(finite, good, bad), moved, failed)
     new_state = jax.tree_util.tree_map(lambda old, new: jnp.where(state.done, old, new), state, moved)
     info = StepInfo(tip_pos, tip_normal, state.attractors, surface.normal, state.q,
                     position_error, normal_error, surface_error)

@@ -47,9 +47,13 @@ class GraspResult(NamedTuple):
 
 
 def signed_distance(gpis, point):
-    """First-order signed distance (m) of a world point to the GPIS zero level: ``l / |dl/dp|``."""
-    surface = gp.surface_derivatives(gpis, point)
-    return surface.l / jnp.maximum(safe_norm(surface.dl_dp), 1e-6)
+    """First-order signed distance (m) of a world point to the GPIS zero level, ``l / |dl/dp|``.
+
+    ``dl/dp`` is taken as the GP's own gradient output ``n / p_max`` (Eq. 5, 37), which is one
+    posterior mean evaluation instead of a Jacobian: cheap enough for every link point of every pose.
+    """
+    y = gp.mean(gpis, point)
+    return y[0] * gpis.scale / jnp.maximum(safe_norm(y[1:]), 1e-6)
 
 
 def _evaluate_one(problem: Problem, state: PlannerState):

@@ -31,7 +31,7 @@ from hands.kinematics import load_hand
 from . import baseline
 from .config import Config
 from .grid import PalmGrid, palm_grid
-from .planner import REASONS, Problem, plan
+from .planner import REASONS, make_problem, plan
 from .quality import epsilon_jax, make_directions
 from .result import GraspResult, summarize
 
@@ -97,7 +97,7 @@ def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, me
     model, fit_report, samples, source = prepare_object(object_spec, config, scale, dtype)
     hand = load_hand(hand_spec)
     grid = palm_grid(hand, samples.points, np.asarray(model.centre), config.grid)
-    problem = Problem(hand=hand, gpis=model, surface_points=jnp.asarray(samples.points, dtype))
+    problem = make_problem(hand, model, samples.points, dtype)
     bar = None
     if progress:
         from tqdm.auto import tqdm

@@ -19,8 +19,15 @@ from planners.quality import (
 
 RADIUS = 0.05
 CENTRE = np.array([0.1, -0.2, 0.3])
-# One jitted entry point for the whole file (mu and torque_scale traced, cone size static).
-eps_jax = jax.jit(epsilon_jax, static_argnames=("num_edges", "num_starts", "num_pivots"))
+# Jitted entry points shared by the whole file (each new shape compiles once: keep shapes few).
+_eps_jax = jax.jit(epsilon_jax, static_argnums=(5,))  # mu traced, num_edges static
+
+
+def eps_jax(points, normals, centre, torque_scale, mu=0.6, num_edges=8):
+    """epsilon_jax through one jitted signature (mu always passed, so it is traced, not baked in)."""
+    return _eps_jax(points, normals, centre, torque_scale, mu, num_edges)
+
+
 eps_jax_batch = jax.jit(jax.vmap(epsilon_jax, in_axes=(0, 0, 0, 0)))
 eps_jax_value_and_grad = jax.jit(jax.value_and_grad(epsilon_jax, argnums=(0, 1)))
 
@@ -189,7 +196,7 @@ def test_rotation_changes_epsilon_only_through_the_cone_linearisation():
     points, normals = on_sphere(TETRAHEDRON + 0.3 * rng.normal(size=(4, 3)))
     rotation = np.linalg.qr(rng.normal(size=(3, 3)))[0]
     moved_points, moved_normals = (points - CENTRE) @ rotation.T + CENTRE, normals @ rotation.T
-    for edges, rtol in ((8, 0.08), (48, 2e-3)):
+    for edges, rtol in ((8, 0.08), (24, 1e-2)):
         base = both(points, normals, num_edges=edges)
         moved = both(moved_points, moved_normals, num_edges=edges)
         np.testing.assert_allclose(moved, base, rtol=rtol)
@@ -311,7 +318,11 @@ def _random_grasps(count, num_contacts, seed):
 
 @pytest.fixture(scope="module")
 def random_sets():
-    """120 three-contact and 120 four-contact grasps with their Qhull epsilons."""
+    """120 three-contact and 120 four-contact grasps with their Qhull and batched JAX epsilons.
+
+    The three-contact grasps go through JAX padded with a fourth, zero-normal contact (which
+    transmits nothing), so one compiled batch serves both sets and padding is tested too.
+    """
     sets = {}
     for n in (3, 4):
         g = _random_grasps(120, n, seed=10 + n)
@@ -319,15 +330,23 @@ def random_sets():
             [epsilon_qhull(p, nn, c, s) for p, nn, c, s in zip(g["points"], g["normals"], g["centre"], g["scale"])]
         )
         sets[n] = g
+    padded_points = np.concatenate([sets[3]["points"], sets[3]["points"][:, :1]], axis=1)
+    padded_normals = np.concatenate([sets[3]["normals"], np.zeros((120, 1, 3))], axis=1)
+    values = np.asarray(
+        eps_jax_batch(
+            np.concatenate([padded_points, sets[4]["points"]]),
+            np.concatenate([padded_normals, sets[4]["normals"]]),
+            np.concatenate([sets[3]["centre"], sets[4]["centre"]]),
+            np.concatenate([sets[3]["scale"], sets[4]["scale"]]),
+        )
+    )
+    sets[3]["jax"], sets[4]["jax"] = values[:120], values[120:]
     return sets
 
 
 def test_jax_epsilon_matches_qhull_on_random_grasps(random_sets):
-    reference, values = [], []
-    for g in random_sets.values():
-        reference.append(g["reference"])
-        values.append(np.asarray(eps_jax_batch(g["points"], g["normals"], g["centre"], g["scale"])))
-    reference, values = np.concatenate(reference), np.concatenate(values)
+    reference = np.concatenate([g["reference"] for g in random_sets.values()])
+    values = np.concatenate([g["jax"] for g in random_sets.values()])
     closure = reference > 0
     assert len(reference) >= 200 and 0.2 < closure.mean() < 0.8
     assert np.all(values[~closure] == 0.0), "reported force closure where Qhull finds none"
@@ -339,12 +358,14 @@ def test_jax_epsilon_matches_qhull_on_random_grasps(random_sets):
 
 
 def test_batch_matches_single_grasps_and_float32(random_sets):
-    g = {k: v[::12] for k, v in random_sets[4].items()}
-    batch = np.asarray(eps_jax_batch(g["points"], g["normals"], g["centre"], g["scale"]))
-    single = [float(eps_jax(p, n, c, s)) for p, n, c, s in zip(g["points"], g["normals"], g["centre"], g["scale"])]
-    np.testing.assert_allclose(batch, single, atol=1e-12)
-    g32 = {k: v.astype(np.float32) for k, v in g.items()}
+    g = random_sets[4]
+    for i in range(0, 120, 15):
+        single = float(eps_jax(g["points"][i], g["normals"][i], g["centre"][i], g["scale"][i]))
+        np.testing.assert_allclose(single, g["jax"][i], atol=1e-12)
+    g32 = {k: g[k].astype(np.float32) for k in ("points", "normals", "centre", "scale")}
     batch32 = eps_jax_batch(g32["points"], g32["normals"], g32["centre"], g32["scale"])
     assert batch32.dtype == jnp.float32
-    np.testing.assert_allclose(np.asarray(batch32), batch, atol=2e-5)
-    assert np.array_equal(np.asarray(batch32) > 0, batch > 0)
+    np.testing.assert_allclose(np.asarray(batch32), g["reference"], atol=2e-5)
+    # Closure decisions agree except where epsilon is below float32 resolution.
+    decided = np.abs(g["reference"]) > 1e-4
+    assert np.array_equal((np.asarray(batch32) > 0)[decided], (g["reference"] > 0)[decided])

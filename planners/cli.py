@@ -10,8 +10,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import sys
 import warnings
+
+# Headless rendering (``hands show``): MuJoCo reads this when first imported; falls back to matplotlib.
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def _add_common(parser):

@@ -306,6 +306,12 @@ def _default_directions(count):
     return make_directions(count, seed=0)
 
 
+def _mm(a, b):
+    """``a @ b`` at full float32/float64 precision (GPUs default to TF32 for float32 matmuls, whose
+    ~1e-3 relative error would flip force-closure decisions)."""
+    return jnp.matmul(a, b, precision=jax.lax.Precision.HIGHEST)
+
+
 def _row_norms(x):
     return jnp.sqrt(jnp.sum(x * x, axis=-1))
 
@@ -356,7 +362,7 @@ def _polar_walk(wrenches, start, num_pivots):
     big = jnp.asarray(jnp.finfo(dtype).max / 16, dtype)
     eye = jnp.eye(_WRENCH_DIM, dtype=dtype)
 
-    support = wrenches @ start
+    support = _mm(wrenches, start)
     h0 = jnp.max(support)
     started = h0 > tol
     v = start / jnp.where(started, h0, 1.0)
@@ -370,19 +376,19 @@ def _polar_walk(wrenches, start, num_pivots):
     reflector = eye[0] - flip * start
     reflector = reflector / _row_norms(reflector)  # |e_1 - flip start| >= sqrt(2)
     householder = eye - 2.0 * reflector[:, None] * reflector[None, :]  # column 0 = flip * start
-    w_perp = w0 - jnp.dot(w0, start) * start
+    w_perp = w0 - jnp.sum(w0 * start) * start
     beta = 3.0 * _row_norms(w_perp) + 1.0
-    virtual_rows = (v / jnp.dot(v, v))[None, :] + beta * householder[:, 1:].T  # (5, 6), c_j . v = 1
+    virtual_rows = (v / jnp.sum(v * v))[None, :] + beta * householder[:, 1:].T  # (5, 6), c_j . v = 1
     basis_rows = jnp.concatenate([w0[None, :], virtual_rows], axis=0)
     inverse = jnp.linalg.inv(basis_rows)
     valid = (
         started
         & jnp.all(jnp.isfinite(inverse))
-        & (jnp.max(jnp.abs(basis_rows @ jnp.where(jnp.isfinite(inverse), inverse, 0.0) - eye)) < inverse_tol)
+        & (jnp.max(jnp.abs(_mm(basis_rows, jnp.where(jnp.isfinite(inverse), inverse, 0.0)) - eye)) < inverse_tol)
     )
     inverse = jnp.where(valid, inverse, 0.0)
-    tableau = wrenches @ inverse  # (m, 6); column j = -W e_j for the edge e_j = -inverse[:, j]
-    slack = jnp.maximum(1.0 - wrenches @ v, 0.0)
+    tableau = _mm(wrenches, inverse)  # (m, 6); column j = -W e_j for the edge e_j = -inverse[:, j]
+    slack = jnp.maximum(1.0 - _mm(wrenches, v), 0.0)
     indices = jnp.full(_WRENCH_DIM, m, jnp.int32).at[0].set(first)  # m marks a virtual row
 
     def pivot(_, state):
@@ -391,7 +397,7 @@ def _polar_walk(wrenches, start, num_pivots):
         in_phase1 = jnp.any(virtual)
         in_set = jnp.any(jnp.arange(m, dtype=jnp.int32)[:, None] == indices[None, :], axis=1)
         # A virtual row may be left in either direction: take the one in which |v| grows.
-        signs = jnp.where(virtual & (v @ inverse > 0), 1.0, -1.0)
+        signs = jnp.where(virtual & (_mm(v, inverse) > 0), 1.0, -1.0)
         edges = inverse * signs[None, :]
         edge_norms = _row_norms(edges.T)  # (6,)
         s = tableau * signs[None, :]  # (m, 6): W e_j
@@ -499,7 +505,7 @@ def epsilon_jax(
     directions = jnp.asarray(directions, dtype)
     # h(u) for all directions, one wrench at a time: (D,) memory instead of (D, m) per grasp.
     sampled = jax.lax.fori_loop(
-        1, wrenches.shape[0], lambda i, h: jnp.maximum(h, directions @ wrenches[i]), directions @ wrenches[0]
+        1, wrenches.shape[0], lambda i, h: jnp.maximum(h, _mm(directions, wrenches[i])), _mm(directions, wrenches[0])
     )
 
     frozen = jax.lax.stop_gradient(wrenches)
@@ -507,8 +513,8 @@ def epsilon_jax(
     best = _best_directions(jax.lax.stop_gradient(sampled), starts)
     walk = jax.vmap(lambda d: _polar_walk(frozen, d, int(num_pivots)))
     vertex_dirs, vertex_rows, at_vertex, certificates, certified = walk(directions[best])
-    vertex_values = jnp.max(jax.lax.stop_gradient(vertex_dirs) @ wrenches.T, axis=-1)  # (starts,)
-    certificate_values = jnp.max(certificates @ frozen.T, axis=-1)
+    vertex_values = jnp.max(_mm(jax.lax.stop_gradient(vertex_dirs), wrenches.T), axis=-1)  # (starts,)
+    certificate_values = jnp.max(_mm(certificates, frozen.T), axis=-1)
     certificate_values = jnp.where(certified, certificate_values, jnp.inf)
 
     # Facet distance b = 1 / |A^-1 1| of the best vertex (A: its 6 wrenches): same value as the

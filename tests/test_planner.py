@@ -198,3 +198,16 @@ def test_step_is_finite_in_degenerate_places(sphere_problem, where):
         states = step(states)
     for leaf in jax.tree_util.tree_leaves(states):
         assert np.all(np.isfinite(np.asarray(leaf, dtype=float)))
+
+
+def test_non_finite_step_is_discarded_and_flagged(sphere_problem, sphere_grid):
+    from planners.planner import NUMERICAL
+
+    problem, _ = sphere_problem
+    states = initial_states(problem, sphere_grid.palm_pos[:2], sphere_grid.palm_rot[:2], CONFIG)
+    poisoned = states._replace(attractors=states.attractors.at[0, 0, 0].set(jnp.nan))
+    stepped = jax.jit(jax.vmap(lambda s: plan_step(s, problem, CONFIG)[0]))(poisoned)
+    assert int(stepped.reason[0]) == NUMERICAL and bool(stepped.done[0])
+    assert int(stepped.reason[1]) != NUMERICAL
+    np.testing.assert_array_equal(np.asarray(stepped.palm_pos[0]), np.asarray(states.palm_pos[0]))
+    assert np.all(np.isfinite(np.asarray(stepped.palm_pos))) and np.all(np.isfinite(np.asarray(stepped.q)))

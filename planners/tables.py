@@ -114,7 +114,7 @@ def fig3(obj, baseline, attractor):
     for ax, sweep, label in ((axes[0], baseline, "baseline (joint-space search)"), (axes[1], attractor, "proposed (attractors)")):
         s = sweep.summary
         shown = quality_map(ax, sweep.quality, sweep.result.success, sweep.grid.azimuth, sweep.grid.polar,
-                            f"{obj}, {s['hand']['name']}, {label}: success {100 * s['success_rate']:.2f}%, "
+                            f"{obj}, {s['hand']['name']}, {label}\nsuccess {100 * s['success_rate']:.2f}%, "
                             f"mean quality {s['quality_mean_success']:.4f}", vmax=vmax)
     figure.colorbar(shown, ax=axes, shrink=0.8, label="Ferrari-Canny epsilon")
     return figure

@@ -73,4 +73,5 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    with jax.default_matmul_precision("highest"):  # as the planner's entry points do (TF32 off on GPUs)
+        main()

@@ -14,9 +14,11 @@ import numpy as np
 import trimesh
 
 from . import gpis as gp
+from .precision import full_precision
 from .samples import SurfaceSamples
 
 
+@full_precision
 def _batched(function, points, chunk=4096):
     evaluate = jax.jit(jax.vmap(function))
     outputs = [jax.tree_util.tree_map(np.asarray, evaluate(jnp.asarray(points[i:i + chunk])))

@@ -50,6 +50,9 @@ from .safe_math import safe_normalize
 from .samples import SurfaceSamples, validate_samples
 
 NUM_EXTERIOR_SAMPLES = 14  # Eq. 12
+# The weights of the indefinite system are large and of both signs, so the predictions cancel
+# heavily: full float32 precision is required (GPUs default to TF32 matmuls otherwise).
+HIGHEST = jax.lax.Precision.HIGHEST
 
 
 @dataclasses.dataclass(frozen=True)
@@ -267,7 +270,7 @@ def cross_covariance(gpis: GPIS, x):
 
 def mean_normalized(gpis: GPIS, x):
     """Posterior mean ``E(y) = K_* [K + sigma^2 I]^-1 Y`` (Eq. 5) at normalised ``x``: ``[l, n]`` (4,)."""
-    return cross_covariance(gpis, x) @ gpis.weights
+    return jnp.matmul(cross_covariance(gpis, x), gpis.weights, precision=HIGHEST)
 
 
 def mean(gpis: GPIS, point):
@@ -289,14 +292,14 @@ def value(gpis: GPIS, point):
             [gpis.kernel.value(x, b)[None], jax.grad(gpis.kernel.value, argnums=1)(x, b)]
         )
     )(gpis.train_x)
-    return row.reshape(-1) @ gpis.weights
+    return jnp.matmul(row.reshape(-1), gpis.weights, precision=HIGHEST)
 
 
 def covariance_normalized(gpis: GPIS, x):
     """Eq. 6 at normalised ``x``: the 4x4 ``k(x, x) - K_* [K + sigma^2 I]^-1 K_*^T`` (not clamped)."""
     k_star = cross_covariance(gpis, x)
     solved = jsl.lu_solve((gpis.lu, gpis.pivots), k_star.T)
-    return block_kernel(gpis.kernel, x, x) - k_star @ solved
+    return block_kernel(gpis.kernel, x, x) - jnp.matmul(k_star, solved, precision=HIGHEST)
 
 
 def variance(gpis: GPIS, point):
@@ -327,7 +330,7 @@ def mean_jacobian_closed_form(gpis: GPIS, x, approach_direction=None):
         lambda b: thin_plate_blocks_dx_closed_form(gpis.kernel.psi, x, b, approach_direction)
     )(gpis.train_x)  # (N, 4, 4, 3)
     d_k_star = d_blocks.transpose(1, 0, 2, 3).reshape(4, -1, 3)  # Eq. 26, (4, 4N, 3)
-    return jnp.einsum("ajk,j->ak", d_k_star, gpis.weights)  # Eq. 25
+    return jnp.einsum("ajk,j->ak", d_k_star, gpis.weights, precision=HIGHEST)  # Eq. 25
 
 
 class SurfaceDerivatives(NamedTuple):

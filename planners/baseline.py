@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gpis_jax import gpis as gp
+from gpis_jax.precision import full_precision
 from hands.kinematics import fingertip_frames
 
 from .config import BaselineConfig, PlannerConfig
@@ -101,6 +102,7 @@ _search_batch = jax.jit(
 )
 
 
+@full_precision
 def search(problem: Problem, palm_pos, palm_rot, config: BaselineConfig, planner: PlannerConfig, chunk: int = 50, progress=None):
     """The baseline for a batch of palm poses (B, 3), (B, 3, 3), in chunks of ``chunk`` poses."""
     dtype = problem.gpis.centre.dtype

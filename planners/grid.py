@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gpis_jax.precision import full_precision
 from hands.kinematics import finger_fk
 from hands.se3 import look_at_rotation, so3_exp
 
@@ -51,12 +52,14 @@ def grid_angles(config: GridConfig):
     return azimuth_grid.reshape(-1), polar_grid.reshape(-1)
 
 
+@full_precision
 def fingertip_standoff(hand) -> float:
     """``d_tip``: the largest fingertip distance in front of the palm along the approach axis at q* (m)."""
     tip_pos, _ = jax.jit(finger_fk)(hand, jnp.asarray(hand.q_star))
     return float(jnp.max(tip_pos @ jnp.asarray(hand.approach_axis)))
 
 
+@full_precision
 def palm_grid(hand, surface_points, centre, config: GridConfig = GridConfig()) -> PalmGrid:
     """The grid of initial palm poses for ``hand`` around an object given by its surface samples.
 

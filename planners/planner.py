@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gpis_jax import gpis as gp
+from gpis_jax.precision import full_precision
 from gpis_jax.safe_math import safe_norm
 from hands.kinematics import fingertip_frames, fingertip_frames_and_jacobian
 from hands.se3 import integrate_palm_pose, orthonormalize
@@ -213,6 +214,7 @@ _advance = jax.jit(advance, static_argnums=(2, 3))
 _trace = jax.jit(trace, static_argnums=(2, 3))
 
 
+@full_precision
 def initial_states(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None) -> PlannerState:
     """Batched initial states for palm poses (B, 3), (B, 3, 3); fingers start at q* unless ``q`` (B, dof)."""
     dtype = problem.gpis.centre.dtype
@@ -223,6 +225,7 @@ def initial_states(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, 
     return _init_batch(problem, palm_pos, palm_rot, jnp.asarray(q, dtype), config)
 
 
+@full_precision
 def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, progress=None):
     """Plan from every palm pose of a batch in one vmapped run.
 
@@ -250,6 +253,7 @@ def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, pr
     return states, {"compile_s": compile_s, "run_s": time.perf_counter() - run_started, "iterations": iterations}
 
 
+@full_precision
 def plan_trace(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, num_steps: int | None = None, q=None):
     """Trace ONE pose (palm_pos (3,), palm_rot (3, 3)) for ``num_steps`` (default ``max_steps``) steps.
 

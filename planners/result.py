@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gpis_jax import gpis as gp
+from gpis_jax.precision import full_precision
 from gpis_jax.safe_math import safe_norm
 from hands.kinematics import link_points
 
@@ -69,6 +70,7 @@ def _evaluate_one(problem: Problem, state: PlannerState):
 _evaluate = jax.jit(lambda problem, states: jax.vmap(lambda s: _evaluate_one(problem, s))(states))
 
 
+@full_precision
 def summarize(problem: Problem, states: PlannerState, config: PlannerConfig) -> GraspResult:
     """Turn final planner states (batched) into a :class:`GraspResult`."""
     normals, variance, negative, penetration, within = jax.tree_util.tree_map(np.asarray, _evaluate(problem, states))

@@ -23,6 +23,12 @@ def safe_normalize(x, axis=-1, eps=0.0):
     return jnp.where(small, jnp.zeros_like(x), x / jnp.where(small, jnp.ones_like(norm), norm))
 
 
+def clip_norm(x, max_norm, axis=-1):
+    """``x`` scaled down (never up) so that its norm along ``axis`` is at most ``max_norm``."""
+    norm = safe_norm(x, axis=axis, keepdims=True)
+    return x * jnp.minimum(1.0, max_norm / jnp.maximum(norm, 1e-30))
+
+
 def skew(v):
     """The 3x3 cross-product matrix ``[v]_x`` with ``[v]_x w = v x w``. ``v``: (..., 3)."""
     zero = jnp.zeros_like(v[..., 0])

@@ -27,15 +27,10 @@ import jax
 import jax.numpy as jnp
 
 from gpis_jax import gpis as gp
-from gpis_jax.safe_math import safe_norm
+from gpis_jax.safe_math import clip_norm, safe_norm
 
 from .config import PlannerConfig
 from .ik import damped_pinv
-
-
-def _clip_norm(vector, max_norm):
-    norm = safe_norm(vector)
-    return vector * jnp.minimum(1.0, max_norm / jnp.maximum(norm, 1e-30))
 
 
 def init_attractor(gpis, fingertip, surface_points, config: PlannerConfig):
@@ -81,7 +76,7 @@ def attractor_velocity(surface: gp.SurfaceDerivatives, fingertip_normal, config:
     slope = jnp.dot(normal, surface.dl_dp)
     slope = jnp.where(jnp.abs(slope) > 1e-9, slope, 1e-9)
     v_nml = -config.k_nml * surface.l / slope * normal  # Eq. 36 (Newton form, module docstring)
-    return _clip_norm(v_tan + v_nml, config.max_attractor_step)
+    return clip_norm(v_tan + v_nml, config.max_attractor_step)
 
 
 def surface_distance(surface: gp.SurfaceDerivatives):

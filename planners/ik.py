@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import cho_factor, cho_solve
 
-from gpis_jax.safe_math import safe_norm, skew
+from gpis_jax.safe_math import clip_norm, skew
 
 from .config import PlannerConfig
 
@@ -46,10 +46,6 @@ def task_jacobian(tip_normal, target_normal):
     return jnp.einsum("ij,iab->iajb", eye, blocks).reshape(4 * n, 6 * n)
 
 
-def _clip_norm(vector, max_norm):
-    return vector * jnp.minimum(1.0, max_norm / jnp.maximum(safe_norm(vector), 1e-30))
-
-
 def damped_pinv(matrix, damping):
     """Damped least-squares pseudo-inverse ``J^T (J J^T + damping I)^-1`` via Cholesky.
 
@@ -60,11 +56,6 @@ def damped_pinv(matrix, damping):
     floor = 10.0 * jnp.finfo(matrix.dtype).eps * jnp.trace(gram)
     gram = gram + (damping + floor) * jnp.eye(matrix.shape[0], dtype=matrix.dtype)
     return cho_solve(cho_factor(gram), matrix).T
-
-
-def joints_at_limit(q, q_lower, q_upper, margin):
-    """Boolean (dof,): joints within ``margin`` of a limit (their column of J is zeroed)."""
-    return (q <= q_lower + margin) | (q >= q_upper - margin)
 
 
 def secondary_velocity(tip_pos, q, q_star, object_centre):
@@ -101,7 +92,7 @@ def ik_velocity(hand_jacobian, deviation, tip_pos, tip_normal, target_normal, q,
     else:  # "one_sided": block a joint at a limit only if the unconstrained step pushes it outward
         free = solve(jnp.zeros_like(at_lower))
         update = solve((at_lower & (free[6:] < 0)) | (at_upper & (free[6:] > 0)))
-    linear = _clip_norm(update[:3], config.max_palm_step)
-    angular = _clip_norm(update[3:6], config.max_palm_rotation_step)
+    linear = clip_norm(update[:3], config.max_palm_step)
+    angular = clip_norm(update[3:6], config.max_palm_rotation_step)
     joints = jnp.clip(update[6:], -config.max_joint_step, config.max_joint_step)
     return jnp.concatenate([linear, angular, joints])

@@ -26,7 +26,6 @@ chunks so that a progress bar can follow the batch; the chunking does not change
 from __future__ import annotations
 
 import time
-from functools import partial
 from typing import NamedTuple
 
 import jax

@@ -21,7 +21,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from gpis_jax import files  # noqa: E402
-from gpis_jax.errors import GraspInputError  # noqa: E402
 
 from .config import Config, load_config  # noqa: E402
 from .figures import quality_map  # noqa: E402

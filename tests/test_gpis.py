@@ -67,6 +67,23 @@ def test_jacobian_autodiff_equals_closed_form_eq24_33(fitted):
     np.testing.assert_allclose(auto, closed, rtol=1e-9, atol=1e-8)
 
 
+def test_mean_through_autodiff_kernel_equals_closed_form_kernel(fitted):
+    """The fast path (closed-form blocks, Eq. 45-48) and the autodiff kernel (Eq. 42-44) predict the same."""
+    from gpis_jax.kernels import autodiff_block_kernel
+
+    (model, _), _, _ = fitted
+    rng = np.random.default_rng(6)
+    xs = jnp.asarray(rng.normal(size=(10, 3)) * 0.4)
+
+    def autodiff_mean(x):
+        blocks = jax.vmap(lambda b: autodiff_block_kernel(model.kernel, x, b))(model.train_x)
+        return blocks.transpose(1, 0, 2).reshape(4, -1) @ model.weights
+
+    np.testing.assert_allclose(batch(autodiff_mean)(xs), batch(lambda x: gp.mean_normalized(model, x))(xs), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(batch(jax.jacfwd(autodiff_mean))(xs), batch(lambda x: gp.mean_jacobian_closed_form(model, x))(xs),
+                               rtol=1e-8, atol=1e-8)
+
+
 def test_jacobian_finite_differences(fitted):
     (model, _), _, _ = fitted
     x = jnp.array([0.1, 0.2, -0.15])

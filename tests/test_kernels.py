@@ -23,15 +23,16 @@ def test_block_kernel_autodiff_equals_closed_form_eq45_48():
     kernel = ThinPlate(jnp.array(PSI))
     a, b, near = random_pairs(50)
     for x_a, x_b in list(zip(a, b)) + list(zip(a, near)):
-        auto = block_kernel(kernel, jnp.asarray(x_a), jnp.asarray(x_b))
+        auto = autodiff_block_kernel(kernel, jnp.asarray(x_a), jnp.asarray(x_b))
         closed = thin_plate_blocks_closed_form(PSI, jnp.asarray(x_a), jnp.asarray(x_b))
+        np.testing.assert_allclose(block_kernel(kernel, jnp.asarray(x_a), jnp.asarray(x_b)), closed, atol=1e-12)
         np.testing.assert_allclose(auto, closed, rtol=1e-10, atol=1e-10)
 
 
 def test_block_kernel_at_r_zero():
     kernel = ThinPlate(jnp.array(PSI))
     x = jnp.array([0.1, -0.2, 0.3])
-    auto = block_kernel(kernel, x, x)
+    auto = autodiff_block_kernel(kernel, x, x)
     expected = np.diag([PSI**3, 6 * PSI, 6 * PSI, 6 * PSI])  # Eq. 41, 45, 47 at r = 0
     np.testing.assert_allclose(auto, expected, atol=1e-12)
     np.testing.assert_allclose(thin_plate_blocks_closed_form(PSI, x, x), expected, atol=1e-12)
@@ -41,8 +42,8 @@ def test_block_kernel_symmetry_eq46():
     kernel = ThinPlate(jnp.array(PSI))
     a, b, _ = random_pairs(10, seed=1)
     for x_a, x_b in zip(a, b):
-        k_ab = block_kernel(kernel, jnp.asarray(x_a), jnp.asarray(x_b))
-        k_ba = block_kernel(kernel, jnp.asarray(x_b), jnp.asarray(x_a))
+        k_ab = autodiff_block_kernel(kernel, jnp.asarray(x_a), jnp.asarray(x_b))
+        k_ba = autodiff_block_kernel(kernel, jnp.asarray(x_b), jnp.asarray(x_a))
         np.testing.assert_allclose(k_ab, k_ba.T, atol=1e-12)
         np.testing.assert_allclose(k_ab[0, 1:], -k_ab[1:, 0], atol=1e-12)  # Eq. 46
 
@@ -50,7 +51,7 @@ def test_block_kernel_symmetry_eq46():
 def test_kernel_x_derivative_closed_form_eq28_32():
     kernel = ThinPlate(jnp.array(PSI))
     a, b, near = random_pairs(40, seed=2)
-    d_auto = jax.jacfwd(block_kernel, argnums=1)
+    d_auto = jax.jit(jax.jacfwd(autodiff_block_kernel, argnums=1))
     for x, x_b in list(zip(a, b)) + list(zip(near, a)):
         np.testing.assert_allclose(
             d_auto(kernel, jnp.asarray(x), jnp.asarray(x_b)),
@@ -58,7 +59,6 @@ def test_kernel_x_derivative_closed_form_eq28_32():
 
 
 def test_kernel_x_derivative_finite_differences():
-    kernel = ThinPlate(jnp.array(PSI))
     x, x_b = jnp.array([0.3, -0.1, 0.2]), jnp.array([-0.2, 0.25, 0.05])
     step = 1e-6
     closed = thin_plate_blocks_dx_closed_form(PSI, x, x_b)
@@ -74,7 +74,9 @@ def test_eq33_limit_follows_approach_direction():
     at_point = thin_plate_blocks_dx_closed_form(PSI, x, x, approach_direction=direction)
     approaching = thin_plate_blocks_dx_closed_form(PSI, x + 1e-9 * direction, x)
     np.testing.assert_allclose(at_point, approaching, atol=1e-6)
-    assert np.all(np.isfinite(jax.jacfwd(block_kernel, argnums=1)(ThinPlate(jnp.array(PSI)), x, x)))
+    assert np.all(np.isfinite(jax.jacfwd(autodiff_block_kernel, argnums=1)(ThinPlate(jnp.array(PSI)), x, x)))
+    np.testing.assert_allclose(jax.jacfwd(autodiff_block_kernel, argnums=1)(ThinPlate(jnp.array(PSI)), x, x),
+                               thin_plate_blocks_dx_closed_form(PSI, x, x), atol=1e-12)  # D = 0 at r = 0
 
 
 def test_rbf_gram_positive_definite_and_thin_plate_indefinite():

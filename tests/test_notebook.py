@@ -1,6 +1,5 @@
 """The experiment notebook runs end to end (reduced size), so it never rots."""
 
-import os
 from pathlib import Path
 
 import nbformat

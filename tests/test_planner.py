@@ -187,7 +187,6 @@ def test_trace_records_decreasing_deviation(sphere_problem, sphere_grid):
 @pytest.mark.parametrize("where", ["centre", "far", "training_point"])
 def test_step_is_finite_in_degenerate_places(sphere_problem, where):
     problem, samples = sphere_problem
-    hand = problem.hand
     centre = np.asarray(problem.gpis.centre)
     palm = {"centre": centre, "far": centre + np.array([5.0, 0, 0]), "training_point": samples.points[0]}[where]
     states = initial_states(problem, palm[None], np.eye(3)[None], CONFIG)

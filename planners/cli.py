@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import os
 import sys
 import warnings
@@ -23,17 +22,6 @@ def _add_common(parser):
     parser.add_argument("--force", action="store_true", help="overwrite existing result files in --out")
 
 
-def _grid_for(config, poses):
-    if poses is None:
-        return config
-    side = math.isqrt(poses)
-    if poses < 1 or side * side != poses:
-        from gpis_jax.errors import ConfigError
-
-        raise ConfigError(f"--poses {poses}: must be a perfect square (azimuth x polar grid), e.g. {max(side, 1) ** 2} or {(side + 1) ** 2}")
-    return config.replace(grid=dataclasses.replace(config.grid, num_azimuth=side, num_polar=side))
-
-
 def _with_seed(config, seed):
     if seed is None:
         return config
@@ -43,11 +31,12 @@ def _with_seed(config, seed):
 def cmd_sweep(args) -> int:
     import jax.numpy as jnp
 
-    from .config import load_config
     from gpis_jax.files import check_writable
+
+    from .config import load_config, with_poses
     from .sweep import SWEEP_FILES, run_sweep, write_sweep
 
-    config = _with_seed(_grid_for(load_config(args.config), args.poses), args.seed)
+    config = _with_seed(with_poses(load_config(args.config), args.poses), args.seed)
     if args.max_steps is not None:
         config = config.replace(planner=dataclasses.replace(config.planner, max_steps=args.max_steps))
         config.planner.validate()

@@ -8,6 +8,7 @@ radians (angles given in degrees say so in their names).
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from pathlib import Path
 
@@ -122,6 +123,17 @@ def config_from_dict(data: dict, where: str = "config") -> Config:
     if unknown:
         raise ConfigError(f"{where}: unknown section(s) {', '.join(map(repr, unknown))}; valid: {', '.join(types)}")
     return Config(**{name: section_from_dict(types[name], table, name) for name, table in data.items()})
+
+
+def with_poses(config: Config, poses: int | None) -> Config:
+    """``config`` with a square grid of ``poses`` initial palm poses (``--poses``); None keeps it."""
+    if poses is None:
+        return config
+    side = math.isqrt(poses) if poses > 0 else 0
+    if poses < 1 or side * side != poses:
+        raise ConfigError(f"--poses {poses}: must be a perfect square (azimuth x polar grid), "
+                          f"e.g. {max(side, 1) ** 2} or {(side + 1) ** 2}")
+    return config.replace(grid=dataclasses.replace(config.grid, num_azimuth=side, num_polar=side))
 
 
 def load_config(path: str | Path | None = None) -> Config:

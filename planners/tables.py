@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 
 from gpis_jax import files  # noqa: E402
 
-from .config import Config, load_config  # noqa: E402
+from .config import Config, load_config, with_poses  # noqa: E402
 from .figures import quality_map  # noqa: E402
 from .planner import make_problem, plan_trace  # noqa: E402
 from .sweep import run_sweep, write_sweep  # noqa: E402
@@ -48,9 +48,7 @@ def _table_config(name: str, base: Config, override: str | None) -> Config:
 
 
 def _with_overrides(config: Config, poses: int | None, max_steps: int | None) -> Config:
-    from .cli import _grid_for
-
-    config = _grid_for(config, poses)
+    config = with_poses(config, poses)
     if max_steps is not None:
         config = config.replace(planner=dataclasses.replace(config.planner, max_steps=max_steps))
     return config

@@ -95,6 +95,11 @@ class Hand:
         return tuple(slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:]))
 
     @property
+    def finger_of_joint(self) -> np.ndarray:
+        """(dof,) int: the finger index of each joint in hand-q order."""
+        return np.repeat(np.arange(self.n_fingers), self.finger_dof)
+
+    @property
     def finger_joint_mask(self) -> np.ndarray:
         """(n, dof) bool: True where joint k belongs to finger i (the block structure of Eq. 49)."""
         mask = np.zeros((self.n_fingers, self.dof), bool)

@@ -33,34 +33,44 @@ from .config import PlannerConfig
 from .ik import damped_pinv
 
 
+def first_crossing(values_at, count: int, num_samples: int, bisection_steps: int, dtype):
+    """First outside-to-inside sign change of ``l`` along ``count`` parametrised paths, t in [0, 1].
+
+    ``values_at``: ``t (count,) -> l (count,)`` (path k at its own ``t[k]``). The paths are sampled
+    at ``num_samples`` common ``t`` values, the first bracket with ``l > 0`` then ``l <= 0`` is
+    refined by ``bisection_steps`` bisections. Returns ``(found, lo, hi, l_at_start)``, each
+    (count,): ``lo`` is outside, ``hi`` on or inside the surface.
+    """
+    ts = jnp.linspace(0.0, 1.0, num_samples, dtype=dtype)
+    values = jax.vmap(lambda t: values_at(jnp.full((count,), t, dtype)))(ts)  # (T, count)
+    crossing = (values[:-1] > 0) & (values[1:] <= 0)
+    first = jnp.argmax(crossing, axis=0)
+
+    def bisect(_, bounds):
+        lo, hi = bounds
+        mid = 0.5 * (lo + hi)
+        outside = values_at(mid) > 0
+        return jnp.where(outside, mid, lo), jnp.where(outside, hi, mid)
+
+    lo, hi = jax.lax.fori_loop(0, bisection_steps, bisect, (ts[first], ts[first + 1]))
+    return jnp.any(crossing, axis=0), lo, hi, values[0]
+
+
 def init_attractor(gpis, fingertip, surface_points, config: PlannerConfig):
     """Initial attractor (3,) for a fingertip at ``fingertip`` (3,), Fig. 4.
 
     ``surface_points`` (m, 3): the GPIS training surface samples in metres (the fallback set).
     """
-    centre = gpis.interior
-    t = jnp.linspace(0.0, 1.0, config.ray_samples, dtype=fingertip.dtype)
-    ray = fingertip[None, :] + t[:, None] * (centre - fingertip)[None, :]
-    values = jax.vmap(lambda p: gp.value(gpis, p))(ray)
-    crossing = (values[:-1] > 0) & (values[1:] <= 0)
-    found = jnp.any(crossing)
-    first = jnp.argmax(crossing)
-    lo, hi = t[first], t[first + 1]
-
-    def bisect(_, bounds):
-        lo, hi = bounds
-        mid = 0.5 * (lo + hi)
-        outside = gp.value(gpis, fingertip + mid * (centre - fingertip)) > 0
-        return jnp.where(outside, mid, lo), jnp.where(outside, hi, mid)
-
-    lo, hi = jax.lax.fori_loop(0, config.bisection_steps, bisect, (lo, hi))
-    on_ray = fingertip + 0.5 * (lo + hi) * (centre - fingertip)
+    axis = gpis.interior - fingertip
+    found, lo, hi, _ = first_crossing(
+        lambda t: gp.value(gpis, fingertip + t[0] * axis)[None], 1, config.ray_samples,
+        config.bisection_steps, fingertip.dtype)
+    on_ray = fingertip + 0.5 * (lo[0] + hi[0]) * axis
     # Fallback: the surface sample nearest to the ray segment.
-    axis = centre - fingertip
     along = jnp.clip((surface_points - fingertip) @ axis / jnp.maximum(axis @ axis, 1e-30), 0.0, 1.0)
     distance = safe_norm(surface_points - (fingertip + along[:, None] * axis))
     nearest = surface_points[jnp.argmin(distance)]
-    return jnp.where(found, on_ray, nearest)
+    return jnp.where(found[0], on_ray, nearest)
 
 
 def attractor_velocity(surface: gp.SurfaceDerivatives, fingertip_normal, config: PlannerConfig):

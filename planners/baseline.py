@@ -23,8 +23,12 @@ from gpis_jax import gpis as gp
 from gpis_jax.precision import full_precision
 from hands.kinematics import fingertip_frames
 
+from .attractors import first_crossing
 from .config import BaselineConfig, PlannerConfig
 from .planner import CONVERGED, MAX_STEPS, PlannerState, Problem
+
+
+BISECTION_STEPS = 20  # refinements of each finger's first surface crossing
 
 
 def closing_directions(dof: int, config: BaselineConfig) -> np.ndarray:
@@ -41,8 +45,7 @@ def _close_along(problem: Problem, palm_pos, palm_rot, direction, config: Baseli
     fingers are independent chains, so one FK evaluates all of them at their own ``t``.
     """
     hand, gpis = problem.hand, problem.gpis
-    n = len(hand.finger_dof)
-    finger_of_joint = jnp.asarray(np.repeat(np.arange(n), hand.finger_dof))
+    finger_of_joint = np.asarray(hand.finger_of_joint)
     span = hand.q_upper - hand.q_lower
 
     def joints(t_fingers):
@@ -52,19 +55,9 @@ def _close_along(problem: Problem, palm_pos, palm_rot, direction, config: Baseli
         tips, _ = fingertip_frames(hand, palm_pos, palm_rot, joints(t_fingers))
         return jax.vmap(lambda p: gp.value(gpis, p))(tips)
 
-    ts = jnp.linspace(0.0, 1.0, config.closing_steps, dtype=palm_pos.dtype)
-    values = jax.vmap(lambda t: tip_values(jnp.full((n,), t)))(ts)  # (T, n)
-    crossing = (values[:-1] > 0) & (values[1:] <= 0)  # (T-1, n)
-    found = jnp.any(crossing, axis=0) & (values[0] > 0)
-    first = jnp.argmax(crossing, axis=0)
-
-    def bisect(_, bounds):
-        lo, hi = bounds
-        mid = 0.5 * (lo + hi)
-        outside = tip_values(mid) > 0
-        return jnp.where(outside, mid, lo), jnp.where(outside, hi, mid)
-
-    _, t_contact = jax.lax.fori_loop(0, 20, bisect, (ts[first], ts[first + 1]))
+    crossed, _, t_contact, start_values = first_crossing(
+        tip_values, hand.n_fingers, config.closing_steps, BISECTION_STEPS, palm_pos.dtype)
+    found = crossed & (start_values > 0)  # a tip that starts inside has no candidate
     q_contact = joints(t_contact)
     tips, tip_normals = fingertip_frames(hand, palm_pos, palm_rot, q_contact)
     surface_normals = jax.vmap(lambda p: gp.surface(gpis, p)[1])(tips)
@@ -80,8 +73,7 @@ def baseline_search(problem: Problem, palm_pos, palm_rot, directions, config: Ba
         lambda d: _close_along(problem, palm_pos, palm_rot, d, config))(directions)  # (D, ...)
     best = jnp.argmin(error, axis=0)  # per finger, (n,)
     n = best.shape[0]
-    finger_of_joint = jnp.asarray(np.repeat(np.arange(n), hand.finger_dof))
-    q = q_all[best[finger_of_joint], jnp.arange(q_all.shape[1])]
+    q = q_all[best[np.asarray(hand.finger_of_joint)], jnp.arange(q_all.shape[1])]
     best_error = error[best, jnp.arange(n)]
     best_found = found[best, jnp.arange(n)]
     contacts = tips[best, jnp.arange(n)]

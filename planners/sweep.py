@@ -27,7 +27,6 @@ from gpis_jax import gpis as gp
 from gpis_jax.objects import load_object, sample_surface
 from hands.kinematics import load_hand
 
-
 from . import baseline
 from .config import Config
 from .grid import PalmGrid, palm_grid

@@ -35,12 +35,7 @@ def section_from_dict(cls, data: dict, section: str):
     if not isinstance(data, dict):
         raise ConfigError(f"[{section}] must be a table, got {type(data).__name__}")
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise ConfigError(
-            f"unknown key(s) {', '.join(repr(k) for k in unknown)} in [{section}]; "
-            f"valid keys: {', '.join(sorted(fields))}"
-        )
+    check_keys(data, sorted(fields), f"[{section}]")
     hints = typing.get_type_hints(cls)
     values = {}
     for key, value in data.items():
@@ -55,6 +50,18 @@ def section_from_dict(cls, data: dict, section: str):
     if check is not None:
         check(section)
     return instance
+
+
+def check_keys(table, valid, where: str, error=ConfigError, noun: str = "key") -> None:
+    """Raise ``error`` naming the unknown entries of ``table`` (a dict or a set of names) and the valid ones.
+
+    ``where`` says where the table came from (a section, a file); ``noun`` what its entries are
+    ("key", "section"). The one home of the unknown-name check of configs and hand specs.
+    """
+    unknown = sorted(set(table) - set(valid))
+    if unknown:
+        raise error(f"{where}: unknown {noun}(s) {', '.join(repr(k) for k in unknown)}; "
+                    f"valid {noun}s: {', '.join(valid)}")
 
 
 def require(condition: bool, section: str, message: str) -> None:

@@ -14,26 +14,33 @@ import numpy as np
 import trimesh
 
 from . import gpis as gp
+from .errors import PointCloudError
 from .precision import full_precision
+from .safe_math import angle_between
 from .samples import SurfaceSamples
 
 
 @full_precision
-def _batched(function, points, chunk=4096):
+def _batched(function, *arrays, chunk=4096):
     evaluate = jax.jit(jax.vmap(function))
-    outputs = [jax.tree_util.tree_map(np.asarray, evaluate(jnp.asarray(points[i:i + chunk])))
-               for i in range(0, len(points), chunk)]
+    outputs = [jax.tree_util.tree_map(np.asarray, evaluate(*(jnp.asarray(a[i:i + chunk]) for a in arrays)))
+               for i in range(0, len(arrays[0]), chunk)]
     return jax.tree_util.tree_map(lambda *parts: np.concatenate(parts), *outputs)
+
+
+def _point_errors(model: gp.GPIS, point, true_normal):
+    """At ONE held-out surface point: ``(l, first-order distance (m), normal angle (rad))``."""
+    surface = gp.surface_derivatives(model, point)
+    return (surface.l, gp.first_order_distance(surface.l, surface.dl_dp),
+            angle_between(surface.normal, true_normal))
 
 
 def fidelity(model: gp.GPIS, held_out: SurfaceSamples) -> dict:
     """Error statistics of ``model`` at held-out surface samples (world units: metres -> mm)."""
     points = np.asarray(held_out.points, dtype=np.asarray(model.centre).dtype)
-    derivatives = _batched(lambda p: gp.surface_derivatives(model, p), points)
-    value = np.abs(derivatives.l)
-    distance_mm = 1e3 * value / np.maximum(np.linalg.norm(derivatives.dl_dp, axis=1), 1e-12)
-    cosine = np.clip(np.sum(derivatives.normal * held_out.normals, axis=1), -1.0, 1.0)
-    angle = np.degrees(np.arccos(cosine))
+    normals = np.asarray(held_out.normals, dtype=points.dtype)
+    errors = _batched(lambda p, n: _point_errors(model, p, n), points, normals)
+    value, distance_mm, angle = np.abs(errors[0]), 1e3 * np.abs(errors[1]), np.degrees(errors[2])
     return {
         "held_out_points": int(len(points)),
         "abs_l_mean": float(value.mean()), "abs_l_max": float(value.max()),
@@ -46,7 +53,7 @@ def zero_level_mesh(model: gp.GPIS, resolution: int = 64, padding: float = 0.15)
     """The GPIS zero level set (marching cubes on a grid around the training surface), metres."""
     from skimage.measure import marching_cubes
 
-    train = np.asarray(model.train_x)[:-15]  # surface samples only (normalised)
+    train = model.surface_x
     low, high = train.min(0) - padding, train.max(0) + padding
     axes = [np.linspace(low[i], high[i], resolution) for i in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
@@ -54,7 +61,8 @@ def zero_level_mesh(model: gp.GPIS, resolution: int = 64, padding: float = 0.15)
     values = _batched(lambda p: gp.value(model, p), world.astype(np.asarray(model.centre).dtype))
     volume = values.reshape(resolution, resolution, resolution)
     if not (volume.min() < 0 < volume.max()):
-        raise ValueError("the GPIS has no zero crossing in its bounding box")
+        raise PointCloudError("the GPIS has no zero crossing in its bounding box: the fit did not produce a "
+                              "surface (too few or degenerate samples?); try more --samples")
     spacing = [(high[i] - low[i]) / (resolution - 1) for i in range(3)]
     vertices, faces, _, _ = marching_cubes(volume, level=0.0, spacing=spacing)
     vertices = (vertices + low) * float(model.scale) + np.asarray(model.centre)

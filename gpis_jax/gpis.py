@@ -46,13 +46,14 @@ import scipy.spatial
 from .config import require
 from .errors import PointCloudError
 from .kernels import RBF, ThinPlate, block_kernel, thin_plate_blocks_dx_closed_form
-from .safe_math import safe_normalize
+from .precision import cast_floating, einsum, matmul
+from .safe_math import fibonacci_sphere, safe_norm, safe_normalize
 from .samples import SurfaceSamples, validate_samples
 
 NUM_EXTERIOR_SAMPLES = 14  # Eq. 12
 # The weights of the indefinite system are large and of both signs, so the predictions cancel
-# heavily: full float32 precision is required (GPUs default to TF32 matmuls otherwise).
-HIGHEST = jax.lax.Precision.HIGHEST
+# heavily: every product with them is a full-precision ``precision.matmul`` (GPUs default to TF32).
+GRADIENT_FLOOR = 1e-6  # per metre: |dl/dp| below this is floored in the first-order distance
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,6 +87,8 @@ class GPIS(NamedTuple):
     N = m + 15.  weights: (4N,) ``[K + sigma^2 I]^-1 Y`` (Eq. 5).  lu, pivots: the LU factors of
     ``K + sigma^2 I`` for Eq. 6.  centre: (3,) metres.  scale: () p_max in metres (Eq. 9).
     interior: (3,) metres, the interior training sample (Eq. 11; see the module docstring).
+    num_surface: () int, the number of surface samples: ``train_x[:num_surface]`` are the surface
+    samples, then the interior sample, then the exterior ones (Eq. 10-12).
     """
 
     kernel: ThinPlate | RBF
@@ -96,13 +99,16 @@ class GPIS(NamedTuple):
     centre: jax.Array
     scale: jax.Array
     interior: jax.Array
+    num_surface: jax.Array
 
     def astype(self, dtype) -> "GPIS":
         """The same model with float leaves cast to ``dtype`` (e.g. ``jnp.float32`` for speed)."""
-        def cast(leaf):
-            leaf = jnp.asarray(leaf)
-            return leaf.astype(dtype) if jnp.issubdtype(leaf.dtype, jnp.floating) else leaf
-        return jax.tree_util.tree_map(cast, self)
+        return cast_floating(self, dtype)
+
+    @property
+    def surface_x(self):
+        """(m, 3) the normalised surface training samples (host numpy)."""
+        return np.asarray(self.train_x)[: int(self.num_surface)]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,12 +130,8 @@ class FitReport:
 
 
 def exterior_directions(count: int = NUM_EXTERIOR_SAMPLES) -> np.ndarray:
-    """``count`` unit vectors spread evenly on the sphere (Fibonacci lattice), (count, 3)."""
-    i = np.arange(count) + 0.5
-    z = 1.0 - 2.0 * i / count
-    azimuth = np.pi * (1.0 + 5.0**0.5) * i
-    radius = np.sqrt(1.0 - z * z)
-    return np.stack([radius * np.cos(azimuth), radius * np.sin(azimuth), z], axis=1)
+    """The Eq. 12 exterior sample directions: ``count`` unit vectors spread evenly on the sphere, (count, 3)."""
+    return fibonacci_sphere(count)
 
 
 @contextlib.contextmanager
@@ -234,6 +236,7 @@ def fit(points, normals, config: GPISConfig = GPISConfig(), where: str = "point 
         centre=centre,
         scale=np.float64(p_max),
         interior=interior,
+        num_surface=np.int32(len(samples.points)),
     )
     model = jax.tree_util.tree_map(jnp.asarray, model) if jax.config.x64_enabled else model.astype(jnp.float32)
     report = FitReport(
@@ -270,7 +273,7 @@ def cross_covariance(gpis: GPIS, x):
 
 def mean_normalized(gpis: GPIS, x):
     """Posterior mean ``E(y) = K_* [K + sigma^2 I]^-1 Y`` (Eq. 5) at normalised ``x``: ``[l, n]`` (4,)."""
-    return jnp.matmul(cross_covariance(gpis, x), gpis.weights, precision=HIGHEST)
+    return matmul(cross_covariance(gpis, x), gpis.weights)
 
 
 def mean(gpis: GPIS, point):
@@ -284,6 +287,22 @@ def surface(gpis: GPIS, point):
     return y[0], safe_normalize(y[1:])
 
 
+def first_order_distance(l, dl_dp):
+    """First-order signed distance (m) to the zero level from a value ``l`` and its world gradient
+    ``dl_dp`` (3,) per metre: ``l / |dl/dp|`` (negative inside). The one home of this formula."""
+    return l / jnp.maximum(safe_norm(dl_dp), GRADIENT_FLOOR)
+
+
+def signed_distance(gpis: GPIS, point):
+    """First-order signed distance (m) of a world point to the GPIS zero level, ``l / |dl/dp|``.
+
+    ``dl/dp`` is taken as the GP's own gradient output ``n / p_max`` (Eq. 5, 37): one posterior
+    mean evaluation instead of a Jacobian, cheap enough for every link point of every pose.
+    """
+    y = mean(gpis, point)
+    return first_order_distance(y[0], y[1:] / gpis.scale)
+
+
 def value(gpis: GPIS, point):
     """Only ``l`` at a world point (cheaper than :func:`mean`: the first row of ``K_*``)."""
     x = to_normalized(gpis, point)
@@ -292,14 +311,14 @@ def value(gpis: GPIS, point):
             [gpis.kernel.value(x, b)[None], jax.grad(gpis.kernel.value, argnums=1)(x, b)]
         )
     )(gpis.train_x)
-    return jnp.matmul(row.reshape(-1), gpis.weights, precision=HIGHEST)
+    return matmul(row.reshape(-1), gpis.weights)
 
 
 def covariance_normalized(gpis: GPIS, x):
     """Eq. 6 at normalised ``x``: the 4x4 ``k(x, x) - K_* [K + sigma^2 I]^-1 K_*^T`` (not clamped)."""
     k_star = cross_covariance(gpis, x)
     solved = jsl.lu_solve((gpis.lu, gpis.pivots), k_star.T)
-    return block_kernel(gpis.kernel, x, x) - jnp.matmul(k_star, solved, precision=HIGHEST)
+    return block_kernel(gpis.kernel, x, x) - matmul(k_star, solved)
 
 
 def variance(gpis: GPIS, point):
@@ -330,7 +349,7 @@ def mean_jacobian_closed_form(gpis: GPIS, x, approach_direction=None):
         lambda b: thin_plate_blocks_dx_closed_form(gpis.kernel.psi, x, b, approach_direction)
     )(gpis.train_x)  # (N, 4, 4, 3)
     d_k_star = d_blocks.transpose(1, 0, 2, 3).reshape(4, -1, 3)  # Eq. 26, (4, 4N, 3)
-    return jnp.einsum("ajk,j->ak", d_k_star, gpis.weights, precision=HIGHEST)  # Eq. 25
+    return einsum("ajk,j->ak", d_k_star, gpis.weights)  # Eq. 25
 
 
 class SurfaceDerivatives(NamedTuple):

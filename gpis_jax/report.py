@@ -9,7 +9,8 @@ from typing import NamedTuple
 from . import files
 from . import gpis as gp
 from .fidelity import fidelity, fidelity_figure, zero_level_mesh
-from .objects import dense_samples, load_object, sample_surface
+from .objects import dense_samples
+from .pipeline import fit_object
 
 GPIS_FILES = ("gpis.json", "zero_level.ply", "gpis.png")
 
@@ -24,9 +25,7 @@ class GPISReport(NamedTuple):
 def gpis_report(object_spec: str, config: gp.GPISConfig = gp.GPISConfig(), *, scale=None, resolution: int = 64,
                 held_out: int = 2000) -> GPISReport:
     """Fit the GPIS of an object and measure it at ``held_out`` surface samples of the true object."""
-    source = load_object(object_spec, scale=scale)
-    samples = sample_surface(source, count=config.num_samples, seed=config.sample_seed)
-    model, report = gp.fit(samples.points, samples.normals, config, where=source.name)
+    model, report, samples, source = fit_object(object_spec, config, scale=scale)
     evaluation = dense_samples(source, count=held_out)
     zero_mesh = zero_level_mesh(model, resolution=resolution)
     summary = {

@@ -26,7 +26,8 @@ with contextlib.redirect_stdout(io.StringIO()):  # mjx prints "Failed to import 
     from mujoco import mjx
 
 from gpis_jax.errors import HandSpecError
-from gpis_jax.safe_math import skew
+from gpis_jax.precision import cast_floating
+from gpis_jax.safe_math import fibonacci_sphere, skew
 
 from . import spec as hand_spec
 from .spec import builtin_hands  # noqa: F401  (re-exported: load_hand accepts these names)
@@ -162,15 +163,6 @@ def _cylinder_points(radius, half_length, spacing):
     return np.concatenate(rings)
 
 
-def _sphere_directions(count):
-    """``count`` near-uniform unit vectors (Fibonacci lattice)."""
-    k = np.arange(count) + 0.5
-    z = 1 - 2 * k / count
-    phi = np.pi * (1 + 5**0.5) * k
-    r = np.sqrt(1 - z * z)
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
-
-
 def _geom_points(model: mujoco.MjModel, geom: int, spacing: float) -> np.ndarray:
     """Surface sample points of one geom in its geom frame."""
     kind, size = int(model.geom_type[geom]), model.geom_size[geom]
@@ -184,7 +176,7 @@ def _geom_points(model: mujoco.MjModel, geom: int, spacing: float) -> np.ndarray
     if kind in (types.mjGEOM_SPHERE, types.mjGEOM_ELLIPSOID):
         radii = np.full(3, size[0]) if kind == types.mjGEOM_SPHERE else size
         count = max(12, int(np.ceil(4 * np.pi * np.max(radii) ** 2 / spacing**2)))
-        return _sphere_directions(count) * radii
+        return fibonacci_sphere(count) * radii
     if kind == types.mjGEOM_MESH:
         mesh = int(model.geom_dataid[geom])
         start, count = int(model.mesh_vertadr[mesh]), int(model.mesh_vertnum[mesh])
@@ -309,25 +301,18 @@ def _float(q):
     return q if jnp.issubdtype(q.dtype, jnp.floating) else q.astype(jnp.result_type(float))
 
 
-def _model_as(model: mjx.Model, dtype) -> mjx.Model:
-    """The MJX model with every floating leaf cast to ``dtype``."""
-    return jax.tree_util.tree_map(
-        lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, model
-    )
-
-
 def forward(hand: Hand, q) -> mjx.Data:
     """MJX kinematics (``mujoco.mjx.kinematics``) at hand joint angles ``q`` (dof,), palm frame."""
     q = _float(q)
-    model = _model_as(hand.model, q.dtype)
+    model = cast_floating(hand.model, q.dtype)
     data = mjx.make_data(model).replace(qpos=q[np.asarray(hand.qpos_to_q)])
     return mjx.kinematics(model, data)
 
 
 def finger_fk(hand: Hand, q):
-    """Fingertip site frames in the PALM frame: ``(tip_pos (n, 3) m, tip_rot (n, 3, 3))``.
+    """Fingertip site frames in the PALM frame: ``(tip_pos_palm (n, 3) m, tip_rot_palm (n, 3, 3))``.
 
-    ``tip_rot[i]`` has the site axes as columns; ``q``: (dof,) rad, hand-q order.
+    ``tip_rot_palm[i]`` has the site axes as columns; ``q``: (dof,) rad, hand-q order.
     """
     data = forward(hand, q)
     sites = np.asarray(hand.tip_site_ids)
@@ -335,20 +320,21 @@ def finger_fk(hand: Hand, q):
 
 
 def fingertip_frames(hand: Hand, palm_pos, palm_rot, q):
-    """Fingertip positions and contact normals in the WORLD frame: ``(tip_pos (n, 3), tip_normal (n, 3))``.
+    """Fingertip positions and contact normals in the WORLD frame:
+    ``(tip_pos_world (n, 3), tip_normal_world (n, 3))``.
 
-    ``tip_normal[i] = palm_rot @ tip_rot_palm[i] @ tip_normal_axes[i]`` (unit). palm_pos (3,) m,
+    ``tip_normal_world[i] = palm_rot @ tip_rot_palm[i] @ tip_normal_axes[i]`` (unit). palm_pos (3,) m,
     palm_rot (3, 3), q (dof,) rad.
     """
-    tip_pos, tip_rot = finger_fk(hand, q)
-    dtype = tip_pos.dtype
-    return _frames_to_world(hand, jnp.asarray(palm_pos, dtype), jnp.asarray(palm_rot, dtype), tip_pos, tip_rot)
+    tip_pos_palm, tip_rot_palm = finger_fk(hand, q)
+    dtype = tip_pos_palm.dtype
+    return _frames_to_world(hand, jnp.asarray(palm_pos, dtype), jnp.asarray(palm_rot, dtype), tip_pos_palm, tip_rot_palm)
 
 
-def _frames_to_world(hand: Hand, palm_pos, palm_rot, tip_pos, tip_rot):
+def _frames_to_world(hand: Hand, palm_pos, palm_rot, tip_pos_palm, tip_rot_palm):
     """Palm-frame tip positions/rotations -> world tip positions and contact normals."""
-    normal = jnp.einsum("nij,nj->ni", tip_rot, hand.tip_normal_axes.astype(tip_pos.dtype))
-    return palm_pos + tip_pos @ palm_rot.T, normal @ palm_rot.T
+    normal_palm = jnp.einsum("nij,nj->ni", tip_rot_palm, hand.tip_normal_axes.astype(tip_pos_palm.dtype))
+    return palm_pos + tip_pos_palm @ palm_rot.T, normal_palm @ palm_rot.T
 
 
 def _vee(skew_matrix):
@@ -372,6 +358,32 @@ def _finger_blocks_autodiff(hand: Hand, q):
     return dpos, jnp.swapaxes(_vee(spin), 1, 2), tip_pos, tip_rot
 
 
+def body_joint_mask(hand: Hand) -> np.ndarray:
+    """(nbody, dof) bool: True where hand joint k moves body b (its joint body is b or an ancestor)."""
+    model = hand.mj_model
+    joint_body = model.jnt_bodyid[np.asarray(hand.joint_ids)]
+    mask = np.zeros((model.nbody, hand.dof), bool)
+    for body in range(model.nbody):
+        chain, b = set(), body
+        while b > 0:
+            chain.add(b)
+            b = int(model.body_parentid[b])
+        mask[body] = [int(j) in chain for j in joint_body]
+    return mask
+
+
+def _point_blocks(hand: Hand, data, body, points_palm):
+    """Palm-frame joint Jacobians (P, 3, dof) of points ``points_palm`` (P, 3) fixed on bodies ``body``
+    (P,): column k = ``axis_k x (p - anchor_k)`` for the joints that move the body, else 0."""
+    joints = np.asarray(hand.joint_ids)
+    dtype = points_palm.dtype
+    # MJX stacks jointless bodies' (empty) anchors in the default float dtype: cast back
+    axis, anchor = data.xaxis[joints].astype(dtype), data.xanchor[joints].astype(dtype)
+    linear = jnp.cross(axis[None], points_palm[:, None, :] - anchor[None])  # (P, dof, 3)
+    mask = jnp.asarray(body_joint_mask(hand)[np.asarray(body)], dtype)  # (P, dof)
+    return jnp.swapaxes(linear * mask[:, :, None], 1, 2)
+
+
 def _finger_blocks_geometric(hand: Hand, q):
     """Palm-frame finger blocks from MJX joint axes and anchors (what ``mj_jacSite`` computes):
     column k = ``[axis_k x (p_tip - anchor_k), axis_k]`` for the joints on the tip's chain."""
@@ -384,6 +396,28 @@ def _finger_blocks_geometric(hand: Hand, q):
     linear = jnp.cross(axis[None], tip_pos[:, None, :] - anchor[None])  # (n, dof, 3)
     angular = jnp.broadcast_to(axis[None], linear.shape)
     return jnp.swapaxes(linear, 1, 2), jnp.swapaxes(angular, 1, 2), tip_pos, tip_rot
+
+
+def points_and_jacobian(hand: Hand, palm_pos, palm_rot, q, body, offset):
+    """World positions and Jacobians of points fixed on hand bodies, from one kinematics pass.
+
+    body: (P,) static MuJoCo body ids; offset: (P, 3) metres in the body frames (e.g. the link
+    points, or the centres of the self-collision spheres). Returns ``(point_pos_world (P, 3),
+    point_jacobian (P, 3, 6 + dof))``: the world velocity of each point for ``U = [v_palm, w_palm,
+    qdot]`` (Eq. 13), i.e. blocks ``[I, -[p_palm_to_point]_x, palm_rot J_q]`` (as Eq. 50 for the tips),
+    with ``J_q`` the geometric joint Jacobian (columns of joints that do not move the body are 0).
+    """
+    q = _float(q)
+    data = forward(hand, q)
+    dtype = data.xpos.dtype
+    body = np.asarray(body)
+    points_palm = data.xpos[body] + jnp.einsum("pij,pj->pi", data.xmat[body], jnp.asarray(offset, dtype))
+    palm_pos, palm_rot = jnp.asarray(palm_pos, dtype), jnp.asarray(palm_rot, dtype)
+    lever = points_palm @ palm_rot.T  # (P, 3): palm origin to point, world axes
+    joints_world = jnp.einsum("ij,pjk->pik", palm_rot, _point_blocks(hand, data, body, points_palm))
+    eye = jnp.broadcast_to(jnp.eye(3, dtype=dtype), lever.shape + (3,))
+    jacobian = jnp.concatenate([eye, -skew(lever), joints_world], axis=2)
+    return palm_pos + lever, jacobian
 
 
 def hand_jacobian(hand: Hand, palm_pos, palm_rot, q, method: str = "autodiff"):
@@ -405,25 +439,25 @@ def hand_jacobian(hand: Hand, palm_pos, palm_rot, q, method: str = "autodiff"):
 
 def fingertip_frames_and_jacobian(hand: Hand, palm_pos, palm_rot, q, method: str = "autodiff"):
     """:func:`fingertip_frames` and :func:`hand_jacobian` from ONE forward-kinematics pass:
-    ``(tip_pos (n, 3), tip_normal (n, 3), J_k (6n, 6 + dof))``, world frame."""
+    ``(tip_pos_world (n, 3), tip_normal_world (n, 3), J_k (6n, 6 + dof))``, world frame."""
     if method not in JACOBIAN_METHODS:
         raise ValueError(f"method {method!r} unknown; methods: {', '.join(JACOBIAN_METHODS)}")
     q = _float(q)
     blocks = _finger_blocks_autodiff if method == "autodiff" else _finger_blocks_geometric
-    linear, angular, tip_pos, tip_rot = blocks(hand, q)  # palm frame: (n,3,dof), (n,3,dof), (n,3), (n,3,3)
-    dtype = tip_pos.dtype
+    linear, angular, tip_pos_palm, tip_rot_palm = blocks(hand, q)  # palm frame: (n,3,dof), (n,3,dof), (n,3), (n,3,3)
+    dtype = tip_pos_palm.dtype
     palm_pos, palm_rot = jnp.asarray(palm_pos, dtype), jnp.asarray(palm_rot, dtype)
-    tip_pos_world, tip_normal = _frames_to_world(hand, palm_pos, palm_rot, tip_pos, tip_rot)
+    tip_pos_world, tip_normal_world = _frames_to_world(hand, palm_pos, palm_rot, tip_pos_palm, tip_rot_palm)
     mask = jnp.asarray(hand.finger_joint_mask, dtype)[:, None, :]
     linear = jnp.einsum("ij,njk->nik", palm_rot, linear) * mask
     angular = jnp.einsum("ij,njk->nik", palm_rot, angular) * mask
-    lever = tip_pos @ palm_rot.T  # (n, 3): p_i of Eq. 50
-    n = tip_pos.shape[0]
+    lever = tip_pos_palm @ palm_rot.T  # (n, 3): p_i of Eq. 50, palm origin to tip in world axes
+    n = tip_pos_palm.shape[0]
     eye = jnp.broadcast_to(jnp.eye(3, dtype=dtype), (n, 3, 3))
     top = jnp.concatenate([eye, -skew(lever), linear], axis=2)
     bottom = jnp.concatenate([jnp.zeros_like(eye), eye, angular], axis=2)
     jacobian = jnp.concatenate([top, bottom], axis=1).reshape(6 * n, 6 + q.shape[0])
-    return tip_pos_world, tip_normal, jacobian
+    return tip_pos_world, tip_normal_world, jacobian
 
 
 def link_points(hand: Hand, palm_pos, palm_rot, q):

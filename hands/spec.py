@@ -38,6 +38,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from gpis_jax.config import check_keys
 from gpis_jax.errors import HandSpecError
 
 ASSETS_DIR = Path(__file__).resolve().parent / "assets"
@@ -112,12 +113,7 @@ def _where(path: Path, finger: str | None = None) -> str:
 
 
 def _check_keys(table: dict, allowed: dict, where: str) -> None:
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        raise HandSpecError(
-            f"{where}: unknown key(s) {', '.join(repr(k) for k in unknown)}; "
-            f"allowed keys: {', '.join(allowed)}"
-        )
+    check_keys(table, list(allowed), where, error=HandSpecError)
     missing = [k for k, required in allowed.items() if required and k not in table]
     if missing:
         raise HandSpecError(f"{where}: missing key(s) {', '.join(repr(k) for k in missing)}")

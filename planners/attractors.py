@@ -90,5 +90,5 @@ def attractor_velocity(surface: gp.SurfaceDerivatives, fingertip_normal, config:
 
 
 def surface_distance(surface: gp.SurfaceDerivatives):
-    """First-order distance (m) from a point to the GPIS zero level: ``|l| / |dl/dp|``."""
-    return jnp.abs(surface.l) / jnp.maximum(safe_norm(surface.dl_dp), 1e-12)
+    """Unsigned first-order distance (m) from a point to the GPIS zero level: ``|l| / |dl/dp|``."""
+    return jnp.abs(gp.first_order_distance(surface.l, surface.dl_dp))

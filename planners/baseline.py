@@ -21,14 +21,12 @@ import numpy as np
 
 from gpis_jax import gpis as gp
 from gpis_jax.precision import full_precision
+from gpis_jax.safe_math import angle_between
 from hands.kinematics import fingertip_frames
 
 from .attractors import first_crossing
 from .config import BaselineConfig, PlannerConfig
 from .planner import CONVERGED, MAX_STEPS, PlannerState, Problem
-
-
-BISECTION_STEPS = 20  # refinements of each finger's first surface crossing
 
 
 def closing_directions(dof: int, config: BaselineConfig) -> np.ndarray:
@@ -56,12 +54,12 @@ def _close_along(problem: Problem, palm_pos, palm_rot, direction, config: Baseli
         return jax.vmap(lambda p: gp.value(gpis, p))(tips)
 
     crossed, _, t_contact, start_values = first_crossing(
-        tip_values, hand.n_fingers, config.closing_steps, BISECTION_STEPS, palm_pos.dtype)
+        tip_values, hand.n_fingers, config.closing_steps, config.bisection_steps, palm_pos.dtype)
     found = crossed & (start_values > 0)  # a tip that starts inside has no candidate
     q_contact = joints(t_contact)
     tips, tip_normals = fingertip_frames(hand, palm_pos, palm_rot, q_contact)
     surface_normals = jax.vmap(lambda p: gp.surface(gpis, p)[1])(tips)
-    normal_error = jnp.arccos(jnp.clip(jnp.sum(tip_normals * -surface_normals, axis=-1), -1.0, 1.0))
+    normal_error = angle_between(tip_normals, -surface_normals)
     return q_contact, found, jnp.where(found, normal_error, jnp.pi), tips
 
 

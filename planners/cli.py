@@ -8,7 +8,6 @@ status 2 and a one-line ``error: ...`` message, and nothing partial is written.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
 import warnings
@@ -22,34 +21,25 @@ def _add_common(parser):
     parser.add_argument("--force", action="store_true", help="overwrite existing result files in --out")
 
 
-def _with_seed(config, seed):
-    if seed is None:
-        return config
-    return config.replace(gpis=dataclasses.replace(config.gpis, sample_seed=seed))
-
-
 def cmd_sweep(args) -> int:
     import jax.numpy as jnp
 
     from gpis_jax.files import check_writable
 
-    from .config import load_config, with_poses
+    from .config import apply_overrides, load_config
     from .sweep import SWEEP_FILES, run_sweep, write_sweep
 
-    config = _with_seed(with_poses(load_config(args.config), args.poses), args.seed)
-    if args.max_steps is not None:
-        config = config.replace(planner=dataclasses.replace(config.planner, max_steps=args.max_steps))
-        config.planner.validate()
+    config = apply_overrides(load_config(args.config), poses=args.poses, max_steps=args.max_steps, seed=args.seed)
     check_writable(args.out, SWEEP_FILES, args.force)
     dtype = jnp.float64 if args.float64 else jnp.float32
     sweep = run_sweep(args.hand, args.object, config, method=args.method, scale=args.scale, dtype=dtype,
                       progress=not args.quiet)
     paths = write_sweep(sweep, args.out, force=args.force)
-    s = sweep.summary
-    print(f"{s['hand']['name']} x {s['object']['name']} ({s['method']}, {s['poses']} poses): "
-          f"success {100 * s['success_rate']:.2f}%, collision-free {100 * s['collision_free_rate']:.2f}%, "
-          f"median steps (successes) {s['steps_success'].get('median', float('nan'))}, "
-          f"{s['timing']['wall_s_plan_without_compile']:.2f} s planning + {s['timing']['compile_s']:.2f} s compile")
+    summary = sweep.summary
+    print(f"{summary['hand']['name']} x {summary['object']['name']} ({summary['method']}, {summary['poses']} poses): "
+          f"success {100 * summary['success_rate']:.2f}%, collision-free {100 * summary['collision_free_rate']:.2f}%, "
+          f"median steps (successes) {summary['steps_success'].get('median', float('nan'))}, "
+          f"{summary['timing']['wall_s_plan_without_compile']:.2f} s planning + {summary['timing']['compile_s']:.2f} s compile")
     for path in paths:
         print(f"wrote {path}")
     return 0
@@ -58,10 +48,11 @@ def cmd_sweep(args) -> int:
 def cmd_gpis(args) -> int:
     from gpis_jax.report import GPIS_FILES, gpis_report, write_gpis_report
 
-    from .config import load_config
     from gpis_jax.files import check_writable
 
-    config = _with_seed(load_config(args.config), args.seed)
+    from .config import apply_overrides, load_config
+
+    config = apply_overrides(load_config(args.config), seed=args.seed)
     check_writable(args.out, GPIS_FILES, args.force)
     report = gpis_report(args.object, config.gpis, scale=args.scale, resolution=args.resolution)
     for path in write_gpis_report(report, args.out, force=args.force):
@@ -102,9 +93,13 @@ def cmd_hands(args) -> int:
 
 
 def cmd_tables(args) -> int:
-    from .tables import run_tables
+    from .tables import check_tables_writable, compute_tables, table_configs, write_tables, PAPER_OBJECTS
 
-    run_tables(args)
+    check_tables_writable(args.out, args.force)
+    configs = table_configs(args.config, poses=args.poses, max_steps=args.max_steps)
+    tables = compute_tables(args.objects or PAPER_OBJECTS, configs, progress=not args.quiet)
+    write_tables(tables, args.out, force=args.force)
+    print(tables.markdown)
     return 0
 
 

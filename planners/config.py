@@ -12,7 +12,7 @@ import math
 import tomllib
 from pathlib import Path
 
-from gpis_jax.config import require, section_from_dict
+from gpis_jax.config import check_keys, require, section_from_dict
 from gpis_jax.errors import ConfigError
 from gpis_jax.gpis import GPISConfig
 
@@ -23,7 +23,6 @@ class PlannerConfig:
 
     max_steps: int = 2000  # iteration cap per pose
     jacobian: str = "geometric"  # finger Jacobian: "geometric" (MJX joint axes) or "autodiff" (jacfwd through MJX); equal to 1e-12
-    chunk_steps: int = 100  # steps per jitted call between progress updates (no effect on results)
     alpha: float = 0.5  # weight of the primary task, Eq. 21
     beta: float = 0.05  # weight of the null-space secondary task, Eq. 21
     damping: float = 1e-4  # lambda of the damped least-squares J^T (J J^T + lambda I)^-1
@@ -41,14 +40,13 @@ class PlannerConfig:
     surface_tol: float = 0.001  # converged: every attractor within this of the GPIS zero level (m)
     stall_steps: int = 100  # stall window: every this many steps the net motion since the last window is checked
     stall_distance: float = 1e-3  # stalled: hand and attractors moved less than this net over a window (m for positions, rad for joints)
-    penetration_tol: float = 0.003  # collision_free: deepest link penetration below this (m)
     ray_samples: int = 48  # samples along the fingertip-to-centre ray of the attractor init
     bisection_steps: int = 30  # bisection refinements of the ray crossing
 
     def validate(self, section: str = "planner") -> None:
         require(self.jacobian in ("geometric", "autodiff"), section, f"jacobian must be 'geometric' or 'autodiff', got {self.jacobian!r}")
         require(self.joint_limit_rule in ("paper", "one_sided"), section, f"joint_limit_rule must be 'paper' or 'one_sided', got {self.joint_limit_rule!r}")
-        require(self.max_steps >= 1 and self.chunk_steps >= 1, section, "max_steps and chunk_steps must be >= 1")
+        require(self.max_steps >= 1, section, "max_steps must be >= 1")
         for name in ("alpha", "beta", "k_tan", "k_nml"):
             require(getattr(self, name) >= 0, section, f"{name} must be >= 0")
         for name in ("damping", "attractor_damping", "max_palm_step", "max_palm_rotation_step",
@@ -57,6 +55,16 @@ class PlannerConfig:
             require(getattr(self, name) > 0, section, f"{name} must be > 0")
         require(self.stall_steps >= 1, section, "stall_steps must be >= 1")
         require(self.ray_samples >= 2 and self.bisection_steps >= 0, section, "ray_samples >= 2, bisection_steps >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class EvaluationConfig:
+    """How a finished plan is judged (not used by the planning step itself)."""
+
+    penetration_tol: float = 0.003  # collision_free: deepest link penetration below this (m)
+
+    def validate(self, section: str = "evaluation") -> None:
+        require(self.penetration_tol >= 0, section, "penetration_tol must be >= 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,10 +98,12 @@ class BaselineConfig:
 
     num_directions: int = 64  # joint-space closing directions tried per pose
     closing_steps: int = 60  # samples along each closing direction
+    bisection_steps: int = 20  # bisection refinements of each finger's first surface crossing
     seed: int = 0  # seed of the random closing directions
 
     def validate(self, section: str = "baseline") -> None:
-        require(self.num_directions >= 1 and self.closing_steps >= 2, section, "num_directions >= 1, closing_steps >= 2")
+        require(self.num_directions >= 1 and self.closing_steps >= 2 and self.bisection_steps >= 0, section,
+                "num_directions >= 1, closing_steps >= 2, bisection_steps >= 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,6 +112,7 @@ class Config:
 
     gpis: GPISConfig = GPISConfig()
     planner: PlannerConfig = PlannerConfig()
+    evaluation: EvaluationConfig = EvaluationConfig()
     grid: GridConfig = GridConfig()
     quality: QualityConfig = QualityConfig()
     baseline: BaselineConfig = BaselineConfig()
@@ -119,21 +130,37 @@ SECTIONS = {f.name: f.type for f in dataclasses.fields(Config)}
 def config_from_dict(data: dict, where: str = "config") -> Config:
     """Build a :class:`Config` from a nested dict (a parsed TOML file), strictly."""
     types = {f.name: type(f.default) for f in dataclasses.fields(Config)}
-    unknown = sorted(set(data) - set(types))
-    if unknown:
-        raise ConfigError(f"{where}: unknown section(s) {', '.join(map(repr, unknown))}; valid: {', '.join(types)}")
+    check_keys(data, list(types), where, noun="section")
     return Config(**{name: section_from_dict(types[name], table, name) for name, table in data.items()})
 
 
-def with_poses(config: Config, poses: int | None) -> Config:
-    """``config`` with a square grid of ``poses`` initial palm poses (``--poses``); None keeps it."""
-    if poses is None:
-        return config
-    side = math.isqrt(poses) if poses > 0 else 0
-    if poses < 1 or side * side != poses:
-        raise ConfigError(f"--poses {poses}: must be a perfect square (azimuth x polar grid), "
-                          f"e.g. {max(side, 1) ** 2} or {(side + 1) ** 2}")
-    return config.replace(grid=dataclasses.replace(config.grid, num_azimuth=side, num_polar=side))
+def _replace_section(config: Config, name: str, **values) -> Config:
+    section = dataclasses.replace(getattr(config, name), **values)
+    section.validate(name)
+    return config.replace(**{name: section})
+
+
+def apply_overrides(config: Config, *, poses: int | None = None, max_steps: int | None = None,
+                    seed: int | None = None, samples: int | None = None) -> Config:
+    """``config`` with the command-line overrides applied and validated (None keeps a value).
+
+    poses: a square grid of that many initial palm poses (``--poses``, a perfect square);
+    max_steps: ``[planner] max_steps``; seed: ``[gpis] sample_seed``; samples: ``[gpis] num_samples``.
+    The CLI, the tables and the notebook all go through here, so an override means the same everywhere.
+    """
+    if poses is not None:
+        side = math.isqrt(poses) if poses > 0 else 0
+        if poses < 1 or side * side != poses:
+            raise ConfigError(f"--poses {poses}: must be a perfect square (azimuth x polar grid), "
+                              f"e.g. {max(side, 1) ** 2} or {(side + 1) ** 2}")
+        config = _replace_section(config, "grid", num_azimuth=side, num_polar=side)
+    if max_steps is not None:
+        config = _replace_section(config, "planner", max_steps=max_steps)
+    if seed is not None:
+        config = _replace_section(config, "gpis", sample_seed=seed)
+    if samples is not None:
+        config = _replace_section(config, "gpis", num_samples=samples)
+    return config
 
 
 def load_config(path: str | Path | None = None) -> Config:

@@ -1,4 +1,5 @@
-"""Figures: the outcome map over the palm grid (Fig. 3) and planning traces (Figs. 8-10)."""
+"""Figures (matplotlib, headless): the outcome map over the palm grid, the quality maps of Fig. 3
+and the planning traces of Figs. 8-10. Each function returns a figure; callers serialise it."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
 
-from .planner import CONVERGED, STALLED  # noqa: E402
+from .planner import CONVERGED, STALLED, make_problem, plan_trace  # noqa: E402
 
 OUTCOME_COLOURS = {"success, collision-free": "#1a9850", "success, link penetration": "#a6d96a",
                    "converged, joints out of limits": "#fee08b", "stalled": "#f46d43", "max steps / numerical failure": "#d73027"}
@@ -65,3 +66,65 @@ def quality_map(ax, quality, success, azimuth, polar, title, vmax=None):
         ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, edgecolor="white", linewidth=0.8))
     _grid_axes(ax, azimuths, polars, title)
     return shown
+
+
+def fig3(object_label, baseline, attractor):
+    """Fig. 3: baseline and proposed sweeps side by side, coloured by quality, boxes on successes."""
+    figure, axes = plt.subplots(1, 2, figsize=(13, 5.5))
+    vmax = max(float(baseline.result.quality.max()), float(attractor.result.quality.max()), 1e-6)
+    for ax, sweep, label in ((axes[0], baseline, "baseline (joint-space search)"), (axes[1], attractor, "proposed (attractors)")):
+        summary = sweep.summary
+        shown = quality_map(ax, sweep.result.quality, sweep.result.success, sweep.grid.azimuth, sweep.grid.polar,
+                            f"{object_label}, {summary['hand']['name']}, {label}\nsuccess {100 * summary['success_rate']:.2f}%, "
+                            f"mean quality {summary['quality_mean_success']:.4f}", vmax=vmax)
+    figure.colorbar(shown, ax=axes, shrink=0.8, label="Ferrari-Canny epsilon")
+    return figure
+
+
+def trace_figures(sweep, planner_config):
+    """Figs. 8-10 from a trace of the first successful pose (or pose 0) of a sweep: trajectories,
+    joint angles with limits, deviations. Returns ``(fig8, fig9, fig10)``."""
+    index = int(np.argmax(sweep.result.success)) if sweep.result.success.any() else 0
+    problem = make_problem(sweep.hand, sweep.gpis, sweep.surface_points, sweep.gpis.centre.dtype)
+    steps = int(max(sweep.result.steps[index] + 20, 50))
+    _, info = plan_trace(problem, sweep.grid.palm_pos[index], sweep.grid.palm_rot[index], planner_config, num_steps=steps)
+    hand = sweep.hand
+    colours = plt.cm.tab10(np.arange(hand.n_fingers))
+
+    fig8 = plt.figure(figsize=(7, 6))
+    ax = fig8.add_subplot(projection="3d")
+    surface = np.asarray(sweep.surface_points)
+    ax.scatter(*surface.T, s=4, color="grey", alpha=0.5, label="GPIS training points")
+    for f in range(hand.n_fingers):
+        ax.plot(*info.tip_pos[:, f].T, color=colours[f], label=f"fingertip {hand.finger_names[f]}")
+        ax.plot(*info.attractors[:, f].T, color=colours[f], linestyle="--", label=f"attractor {hand.finger_names[f]}")
+        ax.scatter(*info.tip_pos[0, f], color=colours[f], s=40)
+        ax.scatter(*info.attractors[0, f], color=colours[f], s=40, marker="^")
+    ax.set_title(f"Fig. 8: trajectories ({hand.name}, pose {index})")
+    ax.legend(fontsize=6)
+
+    dof = hand.dof
+    cols = 4
+    rows = int(np.ceil(dof / cols))
+    fig9, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.2 * rows), squeeze=False)
+    lower, upper = np.asarray(hand.q_lower), np.asarray(hand.q_upper)
+    for k in range(rows * cols):
+        a = axes[k // cols, k % cols]
+        if k >= dof:
+            a.axis("off")
+            continue
+        a.plot(info.q[:, k], color="tab:blue")
+        a.axhline(lower[k], color="red")
+        a.axhline(upper[k], color="red")
+        a.set_title(hand.joint_names[k], fontsize=8)
+    fig9.suptitle("Fig. 9: joint angles (rad) with limits over the iterations")
+    fig9.tight_layout()
+
+    fig10, (top, bottom) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    top.plot(1e3 * info.position_error.mean(1))
+    top.set_ylabel("mean position deviation (mm)")
+    bottom.plot(np.degrees(info.normal_error.mean(1)))
+    bottom.set_ylabel("mean normal deviation (deg)")
+    bottom.set_xlabel("iteration")
+    fig10.suptitle("Fig. 10: fingertip-attractor deviations")
+    return fig8, fig9, fig10

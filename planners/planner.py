@@ -33,8 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from gpis_jax import gpis as gp
-from gpis_jax.precision import full_precision
-from gpis_jax.safe_math import safe_norm
+from gpis_jax.precision import cast_floating, full_precision
+from gpis_jax.safe_math import angle_between, safe_norm
 from hands.kinematics import fingertip_frames, fingertip_frames_and_jacobian
 from hands.se3 import integrate_palm_pose, orthonormalize
 
@@ -85,13 +85,7 @@ class Problem(NamedTuple):
 
 def make_problem(hand, gpis: gp.GPIS, surface_points, dtype=jnp.float32) -> Problem:
     """A :class:`Problem` with every floating array (hand limits and axes, GPIS, samples) in ``dtype``."""
-    def cast(leaf):
-        if isinstance(leaf, (jax.Array, np.ndarray)) and jnp.issubdtype(leaf.dtype, jnp.floating):
-            return jnp.asarray(leaf, dtype)
-        return leaf
-
-    return Problem(hand=jax.tree_util.tree_map(cast, hand), gpis=gpis.astype(dtype),
-                   surface_points=jnp.asarray(surface_points, dtype))
+    return cast_floating(Problem(hand=hand, gpis=gpis, surface_points=np.asarray(surface_points)), dtype)
 
 
 def init_state(problem: Problem, palm_pos, palm_rot, q, config: PlannerConfig) -> PlannerState:
@@ -131,7 +125,7 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
     target_normal = -surface.normal
     deviation = task_deviation(tip_pos, tip_normal, state.attractors, target_normal)  # Eq. 16-17
     position_error = safe_norm(state.attractors - tip_pos)
-    normal_error = jnp.arccos(jnp.clip(jnp.sum(tip_normal * target_normal, axis=-1), -1.0, 1.0))
+    normal_error = angle_between(tip_normal, target_normal)
     surface_error = jax.vmap(att.surface_distance)(surface)
     converged = (
         jnp.all(position_error < config.position_tol)
@@ -225,16 +219,19 @@ def initial_states(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, 
 
 
 @full_precision
-def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, progress=None):
+def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, progress=None, chunk_steps: int = 100):
     """Plan from every palm pose of a batch in one vmapped run.
 
-    ``progress``: an optional callable ``progress(num_done, steps_run)`` called after each chunk.
+    ``progress``: an optional callable ``progress(num_done, steps_run)`` called after each chunk of
+    ``chunk_steps`` steps (one jitted call each; the chunk size does not change the results).
     Returns ``(final_states, timing)`` with timing = dict(compile_s, run_s, iterations): the loop
     iterations run, each of which steps all B poses (finished ones frozen).
     """
     started = time.perf_counter()
     states = initial_states(problem, palm_pos, palm_rot, config, q)
-    chunk = min(config.chunk_steps, config.max_steps)
+    if chunk_steps < 1:
+        raise ValueError(f"chunk_steps must be >= 1, got {chunk_steps}")
+    chunk = min(int(chunk_steps), config.max_steps)
     compiled = _advance.lower(states, problem, config, chunk).compile()
     jax.block_until_ready(states)
     compile_s = time.perf_counter() - started

@@ -72,12 +72,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from gpis_jax.errors import ConfigError, PointCloudError
+from gpis_jax.precision import matmul as _mm
+from gpis_jax.safe_math import safe_norm, safe_normalize
 
-DEFAULT_MU = 0.6
-"""The paper's coefficient of friction (Sec. IV-C, Table III)."""
+from .config import QualityConfig
 
-DEFAULT_NUM_EDGES = 8
-"""Edges of each linearised friction cone."""
+DEFAULT_MU = QualityConfig.friction
+"""The paper's coefficient of friction (Sec. IV-C, Table III): ``[quality] friction``'s default."""
+
+DEFAULT_NUM_EDGES = QualityConfig.num_edges
+"""Edges of each linearised friction cone: ``[quality] num_edges``'s default."""
 
 DEFAULT_NUM_DIRECTIONS = 2048
 """Quasi-random unit directions on S^5 used by :func:`epsilon_jax` when none are given."""
@@ -101,14 +105,6 @@ _QHULL_RELATIVE_TOL = 1e-12  # epsilon <= this * max|w| is reported as 0 (origin
 # --------------------------------------------------------------------------------------------------
 # Cones and primitive wrenches (generic over numpy / jax.numpy so the Qhull reference stays float64)
 # --------------------------------------------------------------------------------------------------
-
-
-def _safe_normalize(xp, x):
-    """``x / |x|`` along the last axis with the zero vector mapped to zero (double ``where``)."""
-    squared = xp.sum(x * x, axis=-1, keepdims=True)
-    is_zero = squared == 0
-    norm = xp.sqrt(xp.where(is_zero, xp.ones_like(squared), squared))
-    return xp.where(is_zero, xp.zeros_like(x), x / norm), ~is_zero[..., 0]
 
 
 def _tangent_basis(xp, unit_normal):
@@ -135,7 +131,8 @@ def tangent_basis(normal):
 
 
 def _cone_edges(xp, inward_normals, mu, num_edges):
-    unit, nonzero = _safe_normalize(xp, inward_normals)
+    unit = safe_normalize(inward_normals, xp=xp)
+    nonzero = safe_norm(inward_normals, xp=xp) > 0
     t1, t2 = _tangent_basis(xp, unit)
     theta = 2.0 * np.pi * np.arange(num_edges) / num_edges
     cos = xp.asarray(np.cos(theta)[:, None], dtype=unit.dtype)  # keep float32 inputs in float32
@@ -304,12 +301,6 @@ def make_directions(count=DEFAULT_NUM_DIRECTIONS, seed=0):
 @lru_cache(maxsize=4)
 def _default_directions(count):
     return make_directions(count, seed=0)
-
-
-def _mm(a, b):
-    """``a @ b`` at full float32/float64 precision (GPUs default to TF32 for float32 matmuls, whose
-    ~1e-3 relative error would flip force-closure decisions)."""
-    return jnp.matmul(a, b, precision=jax.lax.Precision.HIGHEST)
 
 
 def _row_norms(x):
@@ -534,3 +525,24 @@ def epsilon_jax(
     epsilon = jnp.minimum(jnp.min(sampled), jnp.minimum(vertex_best, jnp.min(certificate_values)))
     closure = finite & (epsilon > _support_tolerance(frozen))
     return jnp.where(closure, epsilon, 0.0)
+
+
+_epsilon_batch = jax.jit(
+    jax.vmap(lambda p, n, c, s, d, mu, edges: epsilon_jax(p, n, c, s, mu=mu, num_edges=edges, directions=d),
+             in_axes=(0, 0, None, None, None, None, None)),
+    static_argnums=(5, 6),
+)
+
+
+def epsilon_batch(contact_points, inward_normals, centre, torque_scale, config: QualityConfig = QualityConfig()):
+    """Ferrari-Canny epsilon (B,) of a batch of grasps: contact_points, inward_normals (B, n, 3),
+    centre (3,), torque_scale () in metres; ``[quality]`` friction and edges from ``config``.
+
+    One module-level jitted function (compiled once per shape and (friction, edges)), in the dtype
+    of ``contact_points``.
+    """
+    points = jnp.asarray(contact_points)
+    dtype = points.dtype
+    directions = jnp.asarray(_default_directions(DEFAULT_NUM_DIRECTIONS), dtype)
+    return _epsilon_batch(points, jnp.asarray(inward_normals, dtype), jnp.asarray(centre, dtype),
+                          jnp.asarray(torque_scale, dtype), directions, float(config.friction), int(config.num_edges))

@@ -1,31 +1,24 @@
-"""``gpis-grasp tables``: reproduce the paper's Tables I-III and Figs. 3, 8-10.
+"""The paper's Tables I-III and Figs. 3, 8-10: compute (:func:`compute_tables`), then write (:func:`write_tables`).
 
 Runs (each once, shared between tables when their configs agree):
 - Table I: attractor planner, ``dora`` and ``allegro``, on each object (``configs/table1.toml``);
 - Table II: baseline vs attractor planner on the 3-finger hand (``configs/table2.toml``);
 - Table III: mean Ferrari-Canny quality of the feasible grasps, CoF 0.6 (``configs/table3.toml``).
-Writes ``DIR/tables.md``, ``DIR/tables.json``, per-run sweep files under ``DIR/runs/``, and
-``DIR/fig3_<object>.png``, ``DIR/fig8.png``, ``DIR/fig9.png``, ``DIR/fig10.png``.
+:func:`write_tables` writes ``DIR/tables.md``, ``DIR/tables.json``, per-run sweep files under
+``DIR/runs/``, and ``DIR/fig3_<object>.png``, ``DIR/fig8.png``, ``DIR/fig9.png``, ``DIR/fig10.png``.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
+from typing import NamedTuple
 
-import matplotlib
+from gpis_jax import files
+from gpis_jax.errors import ConfigError
 
-matplotlib.use("Agg", force=False)
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from gpis_jax import files  # noqa: E402
-
-from .config import Config, load_config, with_poses  # noqa: E402
-from .figures import quality_map  # noqa: E402
-from .planner import make_problem, plan_trace  # noqa: E402
-from .sweep import run_sweep, write_sweep  # noqa: E402
+from .config import Config, apply_overrides, load_config
+from .sweep import SWEEP_FILES, Sweep, run_sweep, write_sweep
 
 PAPER_OBJECTS = ("teacan", "mustard_bottle", "banana")
 PAPER = {
@@ -36,38 +29,43 @@ PAPER = {
     "table3": {"baseline": {"teacan": 0.094578, "mustard_bottle": 0.004929, "banana": 0.10446},
                "attractor": {"teacan": 0.272625, "mustard_bottle": 0.201174, "banana": 0.168635}},
 }
+TABLE_NAMES = ("table1", "table2", "table3")
 TABLE_FILES = ("tables.md", "tables.json")
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+ROW_NAMES = {"dora": "Dora-like (3 fingers, 8 DoF)", "allegro": "Allegro (16 DoF)", "baseline": "Baseline",
+             "attractor": "Proposed"}
 
 
-def _table_config(name: str, base: Config, override: str | None) -> Config:
-    if override:
-        return base
-    path = CONFIG_DIR / f"{name}.toml"
-    return load_config(path) if path.is_file() else base
+class Tables(NamedTuple):
+    """What :func:`compute_tables` returns: payload (the ``tables.json`` dict), markdown (``tables.md``),
+    runs (run name -> :class:`~planners.sweep.Sweep`), labels (object labels, in order), configs."""
+
+    payload: dict
+    markdown: str
+    runs: dict
+    labels: tuple
+    configs: dict
 
 
-def _with_overrides(config: Config, poses: int | None, max_steps: int | None) -> Config:
-    config = with_poses(config, poses)
-    if max_steps is not None:
-        config = config.replace(planner=dataclasses.replace(config.planner, max_steps=max_steps))
-    return config
+def table_configs(config_path=None, *, poses: int | None = None, max_steps: int | None = None) -> dict:
+    """The config of each table: ``config_path`` for all of them if given, else the shipped
+    ``configs/table{1,2,3}.toml`` (a missing one is an error); then the overrides."""
+    configs = {}
+    for name in TABLE_NAMES:
+        if config_path is not None:
+            config = load_config(config_path)
+        else:
+            path = CONFIG_DIR / f"{name}.toml"
+            if not path.is_file():
+                raise ConfigError(f"the shipped table config {path} is missing (broken install?); "
+                                  "pass --config FILE to use your own")
+            config = load_config(path)
+        configs[name] = apply_overrides(config, poses=poses, max_steps=max_steps)
+    return configs
 
 
-class _Runs:
-    """Runs each (hand, object, method, config) once; writes its sweep files under runs/."""
-
-    def __init__(self, out: Path, force: bool, progress: bool):
-        self.out, self.force, self.progress, self.cache = out, force, progress, {}
-
-    def get(self, hand, obj, method, config):
-        key = (hand, obj, method, json.dumps(config.to_dict(), sort_keys=True))
-        if key not in self.cache:
-            sweep = run_sweep(hand, obj, config, method=method, progress=self.progress)
-            name = f"{hand}_{Path(obj).stem}_{method}"
-            write_sweep(sweep, self.out / "runs" / name, force=self.force)
-            self.cache[key] = sweep
-        return self.cache[key]
+def run_name(hand: str, obj: str, method: str) -> str:
+    return f"{hand}_{Path(obj).stem}_{method}"
 
 
 def _row(ours: dict, paper: dict | None, fmt) -> list[str]:
@@ -96,128 +94,91 @@ def _quality(value):
     return f"{value:.4f}"
 
 
-def _run_facts(sweep) -> dict:
-    s = sweep.summary
-    return {"success_rate": s["success_rate"], "collision_free_rate": s["collision_free_rate"],
-            "quality_mean_success": s["quality_mean_success"], "median_steps_success": s["steps_success"].get("median"),
-            "us_per_pose_step": s["timing"]["us_per_pose_step_amortised"], "wall_s_plan": s["timing"]["wall_s_plan_without_compile"],
-            "compile_s": s["timing"]["compile_s"], "poses": s["poses"], "device": s["device"]}
+def run_facts(summary: dict) -> dict:
+    """The per-run line of the tables from a sweep's ``results.json`` dict."""
+    return {"success_rate": summary["success_rate"], "collision_free_rate": summary["collision_free_rate"],
+            "quality_mean_success": summary["quality_mean_success"],
+            "median_steps_success": summary["steps_success"].get("median"),
+            "us_per_pose_step": summary["timing"]["us_per_pose_step_amortised"],
+            "wall_s_plan": summary["timing"]["wall_s_plan_without_compile"],
+            "compile_s": summary["timing"]["compile_s"], "poses": summary["poses"], "device": summary["device"]}
 
 
-def fig3(obj, baseline, attractor):
-    """Fig. 3: baseline and proposed side by side, coloured by quality, boxes on successes."""
-    figure, axes = plt.subplots(1, 2, figsize=(13, 5.5))
-    vmax = max(float(baseline.quality.max()), float(attractor.quality.max()), 1e-6)
-    for ax, sweep, label in ((axes[0], baseline, "baseline (joint-space search)"), (axes[1], attractor, "proposed (attractors)")):
-        s = sweep.summary
-        shown = quality_map(ax, sweep.quality, sweep.result.success, sweep.grid.azimuth, sweep.grid.polar,
-                            f"{obj}, {s['hand']['name']}, {label}\nsuccess {100 * s['success_rate']:.2f}%, "
-                            f"mean quality {s['quality_mean_success']:.4f}", vmax=vmax)
-    figure.colorbar(shown, ax=axes, shrink=0.8, label="Ferrari-Canny epsilon")
-    return figure
+def compute_tables(objects=PAPER_OBJECTS, configs: dict | None = None, *, progress: bool = True) -> Tables:
+    """Run every sweep the tables need (each distinct one once) and build the tables. Writes nothing."""
+    configs = configs or table_configs()
+    objects = tuple(objects)
+    labels = tuple(Path(o).stem for o in objects)
+    cache: dict = {}
+    runs: dict[str, Sweep] = {}
 
+    def get(hand, obj, method, config: Config) -> Sweep:
+        key = (hand, obj, method, json.dumps(config.to_dict(), sort_keys=True))
+        if key not in cache:
+            cache[key] = run_sweep(hand, obj, config, method=method, progress=progress)
+            name = run_name(hand, obj, method)  # the first run of a name is Table I's / II's
+            runs[name if name not in runs else f"{name}_{len(runs)}"] = cache[key]
+        return cache[key]
 
-def trace_figures(sweep, config: Config):
-    """Figs. 8-10 from a trace of the first successful pose (or pose 0) of a sweep."""
-    index = int(np.argmax(sweep.result.success)) if sweep.result.success.any() else 0
-    problem = make_problem(sweep.hand, sweep.gpis, sweep.surface_points, sweep.gpis.centre.dtype)
-    steps = int(max(sweep.result.steps[index] + 20, 50))
-    _, info = plan_trace(problem, sweep.grid.palm_pos[index], sweep.grid.palm_rot[index], config.planner, num_steps=steps)
-    hand = sweep.hand
-    colours = plt.cm.tab10(np.arange(hand.n_fingers))
-
-    fig8 = plt.figure(figsize=(7, 6))
-    ax = fig8.add_subplot(projection="3d")
-    surface = np.asarray(sweep.surface_points)
-    ax.scatter(*surface.T, s=4, color="grey", alpha=0.5, label="GPIS training points")
-    for f in range(hand.n_fingers):
-        ax.plot(*info.tip_pos[:, f].T, color=colours[f], label=f"fingertip {hand.finger_names[f]}")
-        ax.plot(*info.attractors[:, f].T, color=colours[f], linestyle="--", label=f"attractor {hand.finger_names[f]}")
-        ax.scatter(*info.tip_pos[0, f], color=colours[f], s=40)
-        ax.scatter(*info.attractors[0, f], color=colours[f], s=40, marker="^")
-    ax.set_title(f"Fig. 8: trajectories ({hand.name}, pose {index})")
-    ax.legend(fontsize=6)
-
-    dof = hand.dof
-    cols = 4
-    rows = int(np.ceil(dof / cols))
-    fig9, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.2 * rows), squeeze=False)
-    lower, upper = np.asarray(hand.q_lower), np.asarray(hand.q_upper)
-    for k in range(rows * cols):
-        a = axes[k // cols, k % cols]
-        if k >= dof:
-            a.axis("off")
-            continue
-        a.plot(info.q[:, k], color="tab:blue")
-        a.axhline(lower[k], color="red")
-        a.axhline(upper[k], color="red")
-        a.set_title(hand.joint_names[k], fontsize=8)
-    fig9.suptitle("Fig. 9: joint angles (rad) with limits over the iterations")
-    fig9.tight_layout()
-
-    fig10, (top, bottom) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    top.plot(1e3 * info.position_error.mean(1))
-    top.set_ylabel("mean position deviation (mm)")
-    bottom.plot(np.degrees(info.normal_error.mean(1)))
-    bottom.set_ylabel("mean normal deviation (deg)")
-    bottom.set_xlabel("iteration")
-    fig10.suptitle("Fig. 10: fingertip-attractor deviations")
-    return fig8, fig9, fig10
-
-
-def run_tables(args) -> dict:
-    """The ``tables`` command (see the module docstring)."""
-    out = files.check_writable(args.out, TABLE_FILES, args.force)
-    base = load_config(args.config)
-    objects = tuple(args.objects or PAPER_OBJECTS)
-    configs = {name: _with_overrides(_table_config(name, base, args.config), args.poses, args.max_steps)
-               for name in ("table1", "table2", "table3")}
-    runs = _Runs(out, args.force, not args.quiet)
-    labels = [Path(o).stem for o in objects]
-
-    table1 = {hand: {label: runs.get(hand, obj, "attractor", configs["table1"]) for obj, label in zip(objects, labels)}
+    table1 = {hand: {label: get(hand, obj, "attractor", configs["table1"]) for obj, label in zip(objects, labels)}
               for hand in ("dora", "allegro")}
-    table2 = {method: {label: runs.get("dora", obj, method, configs["table2"]) for obj, label in zip(objects, labels)}
+    table2 = {method: {label: get("dora", obj, method, configs["table2"]) for obj, label in zip(objects, labels)}
               for method in ("baseline", "attractor")}
-    table3 = {method: {label: runs.get("dora", obj, method, configs["table3"]) for obj, label in zip(objects, labels)}
+    table3 = {method: {label: get("dora", obj, method, configs["table3"]) for obj, label in zip(objects, labels)}
               for method in ("baseline", "attractor")}
 
     def rates(table, key):
         return {row: {label: sweep.summary[key] for label, sweep in cells.items()} for row, cells in table.items()}
 
-    names = {"dora": "Dora-like (3 fingers, 8 DoF)", "allegro": "Allegro (16 DoF)", "baseline": "Baseline", "attractor": "Proposed"}
     md = ["# Reproduction of the paper's Tables I-III", "",
           "Ours beside the paper's (difference in brackets). Objects are our stand-ins unless paths were given.", ""]
     t1 = rates(table1, "success_rate")
     md.append(_markdown_table("Table I: planning success rate", labels,
-                              [(names[h], t1[h], PAPER["table1"].get(h)) for h in t1], _percent))
+                              [(ROW_NAMES[h], t1[h], PAPER["table1"].get(h)) for h in t1], _percent))
     t1c = rates(table1, "collision_free_rate")
     md.append(_markdown_table("Table I (ours only): collision-free success rate (no hand link inside the object)", labels,
-                              [(names[h], t1c[h], None) for h in t1c], _percent))
+                              [(ROW_NAMES[h], t1c[h], None) for h in t1c], _percent))
     t2 = rates(table2, "success_rate")
     md.append(_markdown_table("Table II: success rate, baseline vs proposed (3-finger hand)", labels,
-                              [(names[m], t2[m], PAPER["table2"].get(m)) for m in t2], _percent))
+                              [(ROW_NAMES[m], t2[m], PAPER["table2"].get(m)) for m in t2], _percent))
     t3 = rates(table3, "quality_mean_success")
     md.append(_markdown_table("Table III: average quality of feasible grasps (Ferrari-Canny, CoF "
                               f"{configs['table3'].quality.friction})", labels,
-                              [(names[m], t3[m], PAPER["table3"].get(m)) for m in t3], _quality))
+                              [(ROW_NAMES[m], t3[m], PAPER["table3"].get(m)) for m in t3], _quality))
     md.append("### Per run\n\n| hand | object | method | success | collision-free | mean quality | median steps | us/pose-step | planning s | compile s |\n|---|---|---|---|---|---|---|---|---|---|")
     per_run = []
-    for (hand, obj, method, _), sweep in runs.cache.items():
-        facts = _run_facts(sweep)
+    for (hand, obj, method, _), sweep in cache.items():
+        facts = run_facts(sweep.summary)
         per_run.append({"hand": hand, "object": obj, "method": method, **facts})
         md.append(f"| {hand} | {Path(obj).stem} | {method} | {_percent(facts['success_rate'])} | {_percent(facts['collision_free_rate'])} "
                   f"| {facts['quality_mean_success']:.4f} | {facts['median_steps_success']} | {facts['us_per_pose_step']:.1f} "
                   f"| {facts['wall_s_plan']:.1f} | {facts['compile_s']:.1f} |")
     md.append(f"\nDevice: {per_run[0]['device'] if per_run else '?'}\n")
-
-    figures = {f"fig3_{label}.png": files.figure_bytes(fig3(label, table2["baseline"][label], table2["attractor"][label]))
-               for label in labels}
-    trace_source = table1["dora"][labels[0]]
-    for name, figure in zip(("fig8.png", "fig9.png", "fig10.png"), trace_figures(trace_source, configs["table1"])):
-        figures[name] = files.figure_bytes(figure)
     payload = {"paper": PAPER, "table1": t1, "table1_collision_free": t1c, "table2": t2, "table3": t3, "runs": per_run,
                "configs": {k: v.to_dict() for k, v in configs.items()}}
-    files.write_all(out, {"tables.md": "\n".join(md).encode(), "tables.json": files.json_bytes(payload), **figures})
-    print("\n".join(md))
-    return payload
+    return Tables(payload=payload, markdown="\n".join(md), runs=runs, labels=labels, configs=configs)
+
+
+def check_tables_writable(out_dir, force: bool = False) -> Path:
+    """Refuse (before any work) if ``out_dir`` already holds tables and ``force`` is off."""
+    return files.check_writable(out_dir, TABLE_FILES, force)
+
+
+def write_tables(tables: Tables, out_dir, force: bool = False) -> list[Path]:
+    """Write tables.md/json, Figs. 3 and 8-10 and every run's sweep files under ``runs/``."""
+    from .figures import fig3, trace_figures
+
+    out = check_tables_writable(out_dir, force)
+    for name in tables.runs:
+        files.check_writable(out / "runs" / name, SWEEP_FILES, force)
+    paths = []
+    for name, sweep in tables.runs.items():
+        paths += write_sweep(sweep, out / "runs" / name, force=force)
+    figures = {f"fig3_{label}.png": files.figure_bytes(fig3(label, tables.runs[run_name("dora", label, "baseline")],
+                                                            tables.runs[run_name("dora", label, "attractor")]))
+               for label in tables.labels}
+    trace_source = tables.runs[run_name("dora", tables.labels[0], "attractor")]
+    for name, figure in zip(("fig8.png", "fig9.png", "fig10.png"), trace_figures(trace_source, tables.configs["table1"].planner)):
+        figures[name] = files.figure_bytes(figure)
+    return paths + files.write_all(out, {"tables.md": tables.markdown.encode(),
+                                         "tables.json": files.json_bytes(tables.payload), **figures})

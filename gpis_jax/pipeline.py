@@ -1,0 +1,33 @@
+"""From an object spec to a fitted GPIS: load (mesh or cloud) -> sample (Sec. III-B2) -> fit (Eq. 5-12).
+
+The one home of that chain: the sweep, the ``gpis`` report, the tables and the notebook all call
+:func:`fit_object`, so they fit the same model from the same config.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from . import gpis as gp
+from .objects import load_object, sample_surface
+from .samples import SurfaceSamples
+
+
+class FittedObject(NamedTuple):
+    """An object and its GPIS. model: :class:`~gpis_jax.gpis.GPIS` (float64 under x64, else float32);
+    report: :class:`~gpis_jax.gpis.FitReport`; samples: the surface samples it was fitted to
+    (metres, outward normals); source: the loaded object (``name``, ``source``, ``mesh`` or None)."""
+
+    model: gp.GPIS
+    report: gp.FitReport
+    samples: SurfaceSamples
+    source: object
+
+
+def fit_object(object_spec, config: gp.GPISConfig = gp.GPISConfig(), *, scale: float | None = None) -> FittedObject:
+    """Load ``object_spec`` (a built-in name or a mesh/cloud path), sample ``config.num_samples``
+    surface points with ``config.sample_seed`` and fit the GPIS (errors: see ``load_object``, ``fit``)."""
+    source = load_object(object_spec, scale=scale)
+    samples = sample_surface(source, count=config.num_samples, seed=config.sample_seed)
+    model, report = gp.fit(samples.points, samples.normals, config, where=source.name)
+    return FittedObject(model, report, samples, source)

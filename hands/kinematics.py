@@ -16,6 +16,7 @@ import dataclasses
 import functools
 import io
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -208,6 +209,31 @@ def _link_points(model: mujoco.MjModel, spacing: float, max_per_geom: int):
     if not offsets:
         raise HandSpecError("the hand MJCF has no colliding geoms on its links (contype/conaffinity all 0)")
     return np.concatenate(offsets), np.concatenate(bodies)
+
+
+class BodyPoints(NamedTuple):
+    """Points fixed on hand bodies: offset (P, 3) metres in the body frames (data); body (P,) MuJoCo
+    body ids (static: a tuple, so it is pytree metadata)."""
+
+    offset: jax.Array
+    body: tuple[int, ...]
+
+
+jax.tree_util.register_pytree_node(
+    BodyPoints, lambda p: ((p.offset,), p.body), lambda body, children: BodyPoints(children[0], body))
+
+
+def sample_body_points(hand: "Hand", spacing: float, max_per_geom: int, *, fingertips: bool = True) -> BodyPoints:
+    """Surface sample points of the hand's colliding link geoms, ``spacing`` metres apart (at most
+    ``max_per_geom`` per geom), as for the link points; without the fingertip (distal) bodies'
+    points unless ``fingertips`` (host side)."""
+    model = hand.mj_model
+    offsets, bodies = _link_points(model, spacing, max_per_geom)
+    if not fingertips:
+        tip_welds = {int(model.body_weldid[b]) for b in hand.tip_body_ids}
+        keep = np.array([int(model.body_weldid[b]) not in tip_welds for b in bodies], bool)
+        offsets, bodies = offsets[keep], bodies[keep]
+    return BodyPoints(offset=np.asarray(offsets, float), body=tuple(int(b) for b in bodies))
 
 
 def _subtree(model: mujoco.MjModel, root: int) -> set[int]:

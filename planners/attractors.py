@@ -19,6 +19,19 @@ Motion per step = tangential (Eq. 34) + normal (Eq. 36):
   ``s = -l / (n^T dl/dp)``, so ``v_nml = -k_nml l / (n^T dl/dp) n``; with ``k_nml = 1`` it is a full
   Newton step onto the zero level along the normal, with ``0 < k_nml < 1`` a damped one.
 The sum is clipped to ``max_attractor_step``.
+
+Beyond the paper (both off with their gains at 0, ``configs/paper.toml``):
+- Opposition (:func:`opposition_bias`): the paper leaves grasp quality out of the loop, and its
+  attractors only seek normals opposite to each fingertip's own pad normal, so parallel fingers
+  of a four-fingered hand settle on one face. Force balance with unit normal forces needs the
+  origin in the convex hull of the contact normals; ``m``, the point of that hull nearest to the
+  origin (weights ``lambda`` on the simplex), measures how far the grasp is from it. Each
+  attractor's Eq. 34 target normal ``-n_fin`` is biased by ``-opposition_gain lambda_i m``, so the
+  attractors drift (and the fingers follow) until the normals oppose each other. The bias is
+  capped at half the convergence tolerance's ``sin(normal_tol)``, so a pose whose hand cannot turn
+  further still converges.
+- Spacing (:func:`spacing_push`): attractors of different fingers closer than ``spacing`` (the
+  fingertip width times ``attractor_spacing``) push each other apart along the surface.
 """
 
 from __future__ import annotations
@@ -73,15 +86,58 @@ def init_attractor(gpis, fingertip, surface_points, config: PlannerConfig):
     return jnp.where(found[0], on_ray, nearest)
 
 
-def attractor_velocity(surface: gp.SurfaceDerivatives, fingertip_normal, config: PlannerConfig):
+def min_norm_weights(vectors, iterations: int = 64):
+    """Weights ``lambda`` (n,) on the simplex minimising ``|sum_i lambda_i v_i|`` for ``vectors`` (n, 3):
+    the nearest point of their convex hull to the origin (projected gradient, fixed iterations)."""
+    n = vectors.shape[0]
+    gram = vectors @ vectors.T
+    step = 1.0 / jnp.maximum(jnp.trace(gram), 1e-9)
+
+    def project(v):  # Euclidean projection onto the simplex (sort-based)
+        u = jnp.sort(v)[::-1]
+        css = jnp.cumsum(u) - 1.0
+        ranks = jnp.arange(1, n + 1, dtype=v.dtype)
+        rho = jnp.sum(u - css / ranks > 0)
+        theta = css[rho - 1] / rho.astype(v.dtype)
+        return jnp.maximum(v - theta, 0.0)
+
+    weights = jnp.full((n,), 1.0 / n, vectors.dtype)
+    return jax.lax.fori_loop(0, iterations, lambda _, w: project(w - step * (gram @ w)), weights)
+
+
+def opposition_bias(attractor_normals, config: PlannerConfig):
+    """(n, 3) bias of each attractor's Eq. 34 target normal toward opposing contact normals (module docstring)."""
+    weights = min_norm_weights(attractor_normals)
+    nearest = weights @ attractor_normals  # m: 0 when the normals positively span a balance
+    bias = -config.opposition_gain * weights[:, None] * nearest[None, :]
+    cap = 0.5 * jnp.sin(jnp.deg2rad(config.normal_tol_deg))
+    return clip_norm(bias, cap)
+
+
+def spacing_push(attractors, spacing):
+    """(n, 3) displacement pushing apart attractors closer than ``spacing`` (m), before tangent projection."""
+    offset = attractors[:, None, :] - attractors[None, :, :]  # (n, n, 3): from j to i
+    distance = safe_norm(offset)
+    overlap = jnp.maximum(spacing - distance, 0.0) * (1.0 - jnp.eye(attractors.shape[0], dtype=attractors.dtype))
+    direction = offset / jnp.where(distance > 0, distance, 1.0)[..., None]
+    return jnp.sum(overlap[..., None] * direction, axis=1)
+
+
+def attractor_velocity(surface: gp.SurfaceDerivatives, fingertip_normal, config: PlannerConfig,
+                       normal_bias=None, push=None):
     """One step of the attractor (3,) in metres: Eq. 34 (tangential) + Eq. 36 (normal, Newton).
 
     surface: the GPIS at the attractor (world units). fingertip_normal: (3,) unit, world.
+    normal_bias (3,): added to Eq. 34's target normal ``-n_fin`` (:func:`opposition_bias`);
+    push (3,): a further tangential displacement (:func:`spacing_push` times ``k_spacing``).
     """
     normal = surface.normal
     tangent_projector = jnp.eye(3, dtype=normal.dtype) - jnp.outer(normal, normal)
-    normal_error = -fingertip_normal - normal  # drives n_att toward -n_fin
+    target = -fingertip_normal if normal_bias is None else -fingertip_normal + normal_bias
+    normal_error = target - normal  # drives n_att toward -n_fin (+ bias)
     v_tan = config.k_tan * damped_pinv(surface.dn_dp, config.attractor_damping) @ normal_error  # Eq. 34
+    if push is not None:
+        v_tan = v_tan + push
     v_tan = tangent_projector @ v_tan
     slope = jnp.dot(normal, surface.dl_dp)
     slope = jnp.where(jnp.abs(slope) > 1e-9, slope, 1e-9)

@@ -37,8 +37,10 @@ def cmd_sweep(args) -> int:
     paths = write_sweep(sweep, args.out, force=args.force)
     summary = sweep.summary
     print(f"{summary['hand']['name']} x {summary['object']['name']} ({summary['method']}, {summary['poses']} poses): "
-          f"success {100 * summary['success_rate']:.2f}%, collision-free {100 * summary['collision_free_rate']:.2f}%, "
-          f"median steps (successes) {summary['steps_success'].get('median', float('nan'))}, "
+          f"feasible {100 * summary['feasible_rate']:.2f}% (converged {100 * summary['converged_rate']:.2f}%, "
+          f"+collision-free {100 * summary['collision_free_rate']:.2f}%, +self-collision-free "
+          f"{100 * summary['self_collision_free_rate']:.2f}%, +force closure {100 * summary['force_closure_rate']:.2f}%), "
+          f"median steps (converged) {summary['steps_converged'].get('median', float('nan'))}, "
           f"{summary['timing']['wall_s_plan_without_compile']:.2f} s planning + {summary['timing']['compile_s']:.2f} s compile")
     for path in paths:
         print(f"wrote {path}")

@@ -38,6 +38,14 @@ class PlannerConfig:
     position_tol: float = 0.002  # converged: every fingertip within this of its attractor (m)
     normal_tol_deg: float = 10.0  # converged: every fingertip normal within this of -n_att (deg)
     surface_tol: float = 0.001  # converged: every attractor within this of the GPIS zero level (m)
+    collision_gain: float = 0.5  # link-object clearance task: share of a violation corrected per step (0: off, the paper)
+    link_clearance: float = 0.004  # clearance the non-fingertip links keep from the GPIS surface (m)
+    self_collision_gain: float = 0.5  # link-link clearance task: share of a violation corrected per step (0: off, the paper)
+    self_clearance: float = 0.002  # clearance kept between links of different fingers / the palm (m)
+    attractor_spacing: float = 1.0  # attractors of different fingers keep this many fingertip widths apart (0: off, the paper)
+    k_spacing: float = 0.5  # share of a spacing violation corrected per step
+    opposition_gain: float = 1.0  # attractors drift so that the contact normals oppose each other (0: off, the paper)
+    palm_target: str = "interior"  # Eq. 23 pulls the fingertip centroid to: "centre" (the paper's cloud centre) or "interior" (the GPIS interior sample, inside even for curved objects)
     stall_steps: int = 100  # stall window: every this many steps the net motion since the last window is checked
     stall_distance: float = 1e-3  # stalled: hand and attractors moved less than this net over a window (m for positions, rad for joints)
     ray_samples: int = 48  # samples along the fingertip-to-centre ray of the attractor init
@@ -46,8 +54,10 @@ class PlannerConfig:
     def validate(self, section: str = "planner") -> None:
         require(self.jacobian in ("geometric", "autodiff"), section, f"jacobian must be 'geometric' or 'autodiff', got {self.jacobian!r}")
         require(self.joint_limit_rule in ("paper", "one_sided"), section, f"joint_limit_rule must be 'paper' or 'one_sided', got {self.joint_limit_rule!r}")
+        require(self.palm_target in ("centre", "interior"), section, f"palm_target must be 'centre' or 'interior', got {self.palm_target!r}")
         require(self.max_steps >= 1, section, "max_steps must be >= 1")
-        for name in ("alpha", "beta", "k_tan", "k_nml"):
+        for name in ("alpha", "beta", "k_tan", "k_nml", "collision_gain", "link_clearance", "self_collision_gain",
+                     "self_clearance", "attractor_spacing", "k_spacing", "opposition_gain"):
             require(getattr(self, name) >= 0, section, f"{name} must be >= 0")
         for name in ("damping", "attractor_damping", "max_palm_step", "max_palm_rotation_step",
                      "max_joint_step", "max_attractor_step", "position_tol", "normal_tol_deg",

@@ -10,19 +10,19 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
 
-from .planner import CONVERGED, STALLED, make_problem, plan_trace  # noqa: E402
+from .planner import STALLED, make_problem, plan_trace  # noqa: E402
 
-OUTCOME_COLOURS = {"success, collision-free": "#1a9850", "success, link penetration": "#a6d96a",
-                   "converged, joints out of limits": "#fee08b", "stalled": "#f46d43", "max steps / numerical failure": "#d73027"}
+OUTCOME_COLOURS = {"feasible": "#1a9850", "grasp, not feasible (collision or no force closure)": "#a6d96a",
+                   "converged, not feasible": "#fee08b", "stalled": "#f46d43", "max steps / numerical failure": "#d73027"}
 
 
 def outcome_codes(result) -> np.ndarray:
-    """0..4 per pose, in the order of OUTCOME_COLOURS."""
+    """0..4 per pose, in the order of OUTCOME_COLOURS (the best level reached wins)."""
     codes = np.full(result.reason.shape, 4)
     codes[result.reason == STALLED] = 3
-    codes[(result.reason == CONVERGED) & ~result.success] = 2
-    codes[result.success & ~result.collision_free] = 1
-    codes[result.collision_free] = 0
+    codes[result.converged] = 2
+    codes[result.on_surface & ~result.feasible] = 1
+    codes[result.feasible] = 0
     return codes
 
 
@@ -51,14 +51,14 @@ def success_map(sweep):
     ax.imshow(image, origin="lower", cmap=ListedColormap(list(OUTCOME_COLOURS.values())), vmin=-0.5, vmax=4.5)
     summary = sweep.summary
     _grid_axes(ax, azimuths, polars, f"{summary['hand']['name']} x {summary['object']['name']} ({summary['method']}): "
-               f"success {100 * summary['success_rate']:.1f}%, collision-free {100 * summary['collision_free_rate']:.1f}%")
+               f"feasible {100 * summary['feasible_rate']:.1f}%, converged {100 * summary['converged_rate']:.1f}%")
     handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in OUTCOME_COLOURS.values()]
     ax.legend(handles, OUTCOME_COLOURS.keys(), loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=3, fontsize=7)
     return figure
 
 
 def quality_map(ax, quality, success, azimuth, polar, title, vmax=None):
-    """Fig. 3 panel: grid coloured by grasp quality, boxes on successful poses."""
+    """Fig. 3 panel: grid coloured by grasp quality, boxes on the poses where ``success`` (e.g. feasible)."""
     image, azimuths, polars = _grid_image(quality, azimuth, polar)
     shown = ax.imshow(image, origin="lower", cmap="viridis", vmin=0, vmax=vmax)
     ok, _, _ = _grid_image(success.astype(float), azimuth, polar)
@@ -74,17 +74,17 @@ def fig3(object_label, baseline, attractor):
     vmax = max(float(baseline.result.quality.max()), float(attractor.result.quality.max()), 1e-6)
     for ax, sweep, label in ((axes[0], baseline, "baseline (joint-space search)"), (axes[1], attractor, "proposed (attractors)")):
         summary = sweep.summary
-        shown = quality_map(ax, sweep.result.quality, sweep.result.success, sweep.grid.azimuth, sweep.grid.polar,
-                            f"{object_label}, {summary['hand']['name']}, {label}\nsuccess {100 * summary['success_rate']:.2f}%, "
-                            f"mean quality {summary['quality_mean_success']:.4f}", vmax=vmax)
+        shown = quality_map(ax, sweep.result.quality, sweep.result.feasible, sweep.grid.azimuth, sweep.grid.polar,
+                            f"{object_label}, {summary['hand']['name']}, {label}\nfeasible {100 * summary['feasible_rate']:.2f}%, "
+                            f"mean quality (feasible) {summary['quality_mean_feasible']:.4f}", vmax=vmax)
     figure.colorbar(shown, ax=axes, shrink=0.8, label="Ferrari-Canny epsilon")
     return figure
 
 
 def trace_figures(sweep, planner_config):
-    """Figs. 8-10 from a trace of the first successful pose (or pose 0) of a sweep: trajectories,
+    """Figs. 8-10 from a trace of the first converged pose (or pose 0) of a sweep: trajectories,
     joint angles with limits, deviations. Returns ``(fig8, fig9, fig10)``."""
-    index = int(np.argmax(sweep.result.success)) if sweep.result.success.any() else 0
+    index = int(np.argmax(sweep.result.converged)) if sweep.result.converged.any() else 0
     problem = make_problem(sweep.hand, sweep.gpis, sweep.surface_points, sweep.gpis.centre.dtype)
     steps = int(max(sweep.result.steps[index] + 20, 50))
     _, info = plan_trace(problem, sweep.grid.palm_pos[index], sweep.grid.palm_rot[index], planner_config, num_steps=steps)

@@ -66,24 +66,31 @@ def secondary_velocity(tip_pos, q, q_star, object_centre):
 
 
 def ik_velocity(hand_jacobian, deviation, tip_pos, tip_normal, target_normal, q, q_lower, q_upper,
-                q_star, object_centre, config: PlannerConfig):
+                q_star, object_centre, config: PlannerConfig, extra_rows=None, extra_target=None):
     """One IK update ``U`` (6 + dof,) by Eq. 21, with the joint-limit rule of Sec. III-C3.
 
     ``U = alpha J^+ dO + beta (I - J^+ J) U*``, ``J = J_task J_k`` (Eq. 19) with the columns of
-    joints at their limits set to zero; ``J^+`` is the damped least-squares inverse. With
+    joints at their limits set to zero; ``J^+`` is the damped least-squares inverse. ``extra_rows``
+    (R, 6 + dof) and ``extra_target`` (R,) stack further rows under ``J`` and their per-step targets
+    under ``alpha dO`` (the clearance tasks of :mod:`planners.clearance`); all-zero rows change
+    nothing, so without active rows the update is exactly the paper's. With
     ``joint_limit_rule = "paper"`` every joint within ``joint_limit_margin`` of a limit loses its
     column; with ``"one_sided"`` only those the unconstrained step would push further out do (a
     second solve), so a joint may leave its limit through the primary task too. The palm
     translation, palm rotation and each joint step are then clipped to their configured maxima.
     """
     full_jacobian = task_jacobian(tip_normal, target_normal) @ hand_jacobian  # Eq. 19
+    primary = config.alpha * deviation
+    if extra_rows is not None and extra_rows.shape[0]:
+        full_jacobian = jnp.concatenate([full_jacobian, extra_rows])
+        primary = jnp.concatenate([primary, extra_target])
     desired = secondary_velocity(tip_pos, q, q_star, object_centre)
 
     def solve(blocked):
         column_mask = jnp.concatenate([jnp.ones(6, dtype=bool), ~blocked])
         jacobian = jnp.where(column_mask[None, :], full_jacobian, 0.0)
         pinv = damped_pinv(jacobian, config.damping)
-        return config.alpha * pinv @ deviation + config.beta * (desired - pinv @ (jacobian @ desired))  # Eq. 21
+        return pinv @ primary + config.beta * (desired - pinv @ (jacobian @ desired))  # Eq. 21
 
     at_lower = q <= q_lower + config.joint_limit_margin
     at_upper = q >= q_upper - config.joint_limit_margin

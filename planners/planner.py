@@ -35,10 +35,12 @@ import numpy as np
 from gpis_jax import gpis as gp
 from gpis_jax.precision import cast_floating, full_precision
 from gpis_jax.safe_math import angle_between, safe_norm
-from hands.kinematics import fingertip_frames, fingertip_frames_and_jacobian
+from hands.collision import SelfCollisionSpheres, build_self_collision
+from hands.kinematics import BodyPoints, fingertip_frames, fingertip_frames_and_jacobian
 from hands.se3 import integrate_palm_pose, orthonormalize
 
 from . import attractors as att
+from .clearance import clearance_points, clearance_rows
 from .config import PlannerConfig
 from .ik import ik_velocity, task_deviation
 
@@ -75,17 +77,30 @@ class Problem(NamedTuple):
     """What a plan is about (pytrees; shared by all poses of a batch).
 
     hand: a :class:`hands.kinematics.Hand`; gpis: a fitted :class:`gpis_jax.gpis.GPIS`;
-    surface_points: (m, 3) the GPIS's training surface samples in metres (attractor fallback).
+    surface_points: (m, 3) the GPIS's training surface samples in metres (attractor fallback);
+    clearance_points: the link-object clearance points (:func:`planners.clearance.clearance_points`);
+    spheres: the hand's :class:`hands.collision.SelfCollisionSpheres` (link-link clearance).
     """
 
     hand: object
     gpis: gp.GPIS
     surface_points: jax.Array
+    clearance_points: BodyPoints
+    spheres: SelfCollisionSpheres
 
 
 def make_problem(hand, gpis: gp.GPIS, surface_points, dtype=jnp.float32) -> Problem:
     """A :class:`Problem` with every floating array (hand limits and axes, GPIS, samples) in ``dtype``."""
-    return cast_floating(Problem(hand=hand, gpis=gpis, surface_points=np.asarray(surface_points)), dtype)
+    return cast_floating(Problem(hand=hand, gpis=gpis, surface_points=np.asarray(surface_points),
+                                 clearance_points=clearance_points(hand), spheres=build_self_collision(hand)), dtype)
+
+
+def fingertip_width(spheres: SelfCollisionSpheres, hand):
+    """The widest fingertip (m): twice the largest sphere radius on a fingertip (distal) body."""
+    model = hand.mj_model
+    tip_welds = {int(model.body_weldid[b]) for b in hand.tip_body_ids}
+    on_tip = np.array([int(model.body_weldid[b]) in tip_welds for b in spheres.body], bool)
+    return 2.0 * jnp.max(jnp.where(on_tip, jnp.asarray(spheres.radius), 0.0))
 
 
 def init_state(problem: Problem, palm_pos, palm_rot, q, config: PlannerConfig) -> PlannerState:
@@ -133,14 +148,25 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
         & jnp.all(surface_error < config.surface_tol)
     )
 
+    rows = None
+    if config.collision_gain > 0 or config.self_collision_gain > 0:
+        rows = clearance_rows(hand, problem.clearance_points, problem.spheres, gpis, state.palm_pos, state.palm_rot, state.q, config)
+    palm_target = gpis.interior if config.palm_target == "interior" else gpis.centre
     velocity = ik_velocity(
         hand_jac, deviation, tip_pos, tip_normal,
-        target_normal, state.q, hand.q_lower, hand.q_upper, hand.q_star, gpis.centre, config,
+        target_normal, state.q, hand.q_lower, hand.q_upper, hand.q_star, palm_target, config,
+        None if rows is None else rows.jacobian, None if rows is None else rows.target,
     )
     palm_pos, palm_rot = integrate_palm_pose(state.palm_pos, state.palm_rot, velocity[:6])
     palm_rot = orthonormalize(palm_rot)
     q = jnp.clip(state.q + velocity[6:], hand.q_lower, hand.q_upper)
-    attractor_step = jax.vmap(lambda s, n: att.attractor_velocity(s, n, config))(surface, tip_normal)
+    bias = att.opposition_bias(surface.normal, config) if config.opposition_gain > 0 else None
+    push = None
+    if config.attractor_spacing > 0:
+        spacing = config.attractor_spacing * fingertip_width(problem.spheres, hand)
+        push = config.k_spacing * att.spacing_push(state.attractors, spacing)
+    attractor_step = jax.vmap(lambda s, n, b, p: att.attractor_velocity(s, n, config, b, p))(
+        surface, tip_normal, bias, push)
     attractors = state.attractors + attractor_step
 
     steps = state.steps + 1

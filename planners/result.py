@@ -1,10 +1,26 @@
-"""The result of a batch of plans (Eq. 1 and beyond), as host numpy arrays, and its file schemas.
+"""The result of a batch of plans, judged at every level, as host numpy arrays; and its file schemas.
 
-Feasible in the paper's sense (``success``) = converged with every joint inside its limits. The
-paper checks only fingertips; ``collision_free`` additionally asks that no sample point on any
-hand link lies deeper than ``[evaluation] penetration_tol`` inside the GPIS (``penetration`` is the
-deepest first-order signed distance ``-l / |dl/dp|`` over the link points, in metres, 0 when
-outside). ``quality`` is the Ferrari-Canny epsilon of the contacts (0 where the plan did not succeed).
+Levels (each a per-pose flag of the FINAL configuration; ``[evaluation]`` holds the tolerances):
+- ``converged``: the planner's own convergence test (fingertips on their attractors, normals within
+  ``normal_tol_deg``, attractors on the zero level) with every joint inside its limits: the paper's
+  planning success (Table I). For the baseline, its closing search's test (the same thresholds).
+- ``on_surface``: every fingertip within ``position_tol + surface_tol`` of the GPIS zero level
+  (first-order distance), joints inside their limits: a grasp exists at all.
+- ``collision_free``: no hand point deeper than ``penetration_tol`` inside the object.
+  ``penetration`` is the deepest signed distance of the link sample points (all links, the
+  fingertips included): on the object's MESH when it came from one (exact, ``gpis_jax.mesh_distance``),
+  else on the GPIS (first order); ``penetration_source`` in ``results.json`` says which.
+- ``self_collision_free``: no link-link overlap deeper than ``penetration_tol`` between the real
+  link geoms (MuJoCo C, :func:`hands.collision.self_penetration_mujoco`), pairs that touch by design excepted.
+- ``force_closure``: Ferrari-Canny epsilon > 0 with the ``[quality]`` friction (paper: CoF 0.6), at
+  the grasp's contacts: the fingertip positions with the GPIS's inward normals there.
+- ``feasible`` = on_surface & collision_free & self_collision_free & force_closure: a grasp a hand
+  can take. It does NOT require ``converged``: the 10-degree normal alignment is the planner's stopping
+  test, not a property a grasp needs, so the baseline and the planner are judged alike.
+
+Rates (:func:`result_rates`): ``converged_rate`` and ``feasible_rate`` are shares of all poses;
+``collision_free_rate``, ``self_collision_free_rate`` and ``force_closure_rate`` are shares of all poses
+that are converged AND pass that test (the contacts of an unconverged plan mean little).
 
 This module also owns what a sweep writes: :func:`results_document` is the schema of
 ``results.json`` and :func:`result_arrays` that of ``grasps.npz``; writers only serialise them.
@@ -21,46 +37,59 @@ import numpy as np
 
 from gpis_jax import gpis as gp
 from gpis_jax.precision import full_precision
-from hands.kinematics import link_points
+from hands.collision import self_penetration_mujoco
+from hands.kinematics import fingertip_frames, link_points
 
 from .config import Config
 from .planner import CONVERGED, REASONS, Problem, PlannerState
 from .quality import epsilon_batch
 
+LEVELS = ("converged", "on_surface", "collision_free", "self_collision_free", "force_closure", "feasible")
+
 
 class GraspResult(NamedTuple):
-    """Per pose (leading axis B): palm_pos (B,3) m, palm_rot (B,3,3), q (B,dof) rad, success (B,),
-    collision_free (B,), reason (B,) int (planner.REASONS), steps (B,), position_error (B,n) m,
-    normal_error_deg (B,n), contact_points (B,n,3) m (the attractors), contact_normals (B,n,3)
-    (outward GPIS normals), contact_variance (B,n) (Eq. 6, clamped), variance_negative (B,n),
-    penetration (B,) m, within_limits (B,), quality (B,) Ferrari-Canny epsilon (0 unless success)."""
+    """Per pose (leading axis B): palm_pos (B,3) m, palm_rot (B,3,3), q (B,dof) rad; the level flags
+    (B,) of the module docstring; reason (B,) int (planner.REASONS), steps (B,), position_error (B,n)
+    m, normal_error_deg (B,n) (the planner's last measured deviations), contact_points (B,n,3) m
+    (the fingertips), contact_normals (B,n,3) (outward GPIS normals there), attractors (B,n,3) m,
+    contact_variance (B,n) (Eq. 6 at the attractors, clamped), variance_negative (B,n), penetration
+    (B,) m (deepest link point inside the object, 0 when outside), self_penetration (B,) m (deepest
+    link-link overlap), within_limits (B,), quality (B,) Ferrari-Canny epsilon (0 unless on_surface)."""
 
     palm_pos: np.ndarray
     palm_rot: np.ndarray
     q: np.ndarray
-    success: np.ndarray
+    converged: np.ndarray
+    on_surface: np.ndarray
     collision_free: np.ndarray
+    self_collision_free: np.ndarray
+    force_closure: np.ndarray
+    feasible: np.ndarray
     reason: np.ndarray
     steps: np.ndarray
     position_error: np.ndarray
     normal_error_deg: np.ndarray
     contact_points: np.ndarray
     contact_normals: np.ndarray
+    attractors: np.ndarray
     contact_variance: np.ndarray
     variance_negative: np.ndarray
     penetration: np.ndarray
+    self_penetration: np.ndarray
     within_limits: np.ndarray
     quality: np.ndarray
 
 
 def _evaluate_one(problem: Problem, state: PlannerState):
     gpis, hand = problem.gpis, problem.hand
-    surface = jax.vmap(lambda p: gp.surface(gpis, p))(state.attractors)
+    tips, _ = fingertip_frames(hand, state.palm_pos, state.palm_rot, state.q)
+    tip_distance = jax.vmap(lambda p: gp.signed_distance(gpis, p))(tips)
+    tip_normals = jax.vmap(lambda p: gp.surface(gpis, p)[1])(tips)
     variance, negative = jax.vmap(lambda p: gp.variance(gpis, p))(state.attractors)
     points = link_points(hand, state.palm_pos, state.palm_rot, state.q)
     depth = jnp.max(-jax.vmap(lambda p: gp.signed_distance(gpis, p))(points))
     within = jnp.all((state.q >= hand.q_lower) & (state.q <= hand.q_upper))
-    return surface[1], variance, negative, jnp.maximum(depth, 0.0), within
+    return tips, tip_distance, tip_normals, variance, negative, points, jnp.maximum(depth, 0.0), within
 
 
 _evaluate = jax.jit(lambda problem, states: jax.vmap(lambda s: _evaluate_one(problem, s))(states))
@@ -72,21 +101,42 @@ def torque_scale(surface_points, centre) -> float:
 
 
 @full_precision
-def summarize(problem: Problem, states: PlannerState, config: Config = Config()) -> GraspResult:
-    """Turn final planner states (batched) into a :class:`GraspResult` (host numpy)."""
-    normals, variance, negative, penetration, within = jax.tree_util.tree_map(np.asarray, _evaluate(problem, states))
+def summarize(problem: Problem, states: PlannerState, config: Config = Config(), *,
+              mesh_distance=None, planner_tolerances=None) -> GraspResult:
+    """Judge final planner states (batched) at every level: a :class:`GraspResult` (host numpy).
+
+    ``mesh_distance``: a :class:`gpis_jax.mesh_distance.MeshDistance` of the object's mesh, used for
+    ``penetration`` when given (else the GPIS). ``planner_tolerances``: the :class:`PlannerConfig`
+    whose ``position_tol``/``surface_tol`` define ``on_surface`` (default ``config.planner``).
+    """
+    tolerances = planner_tolerances or config.planner
+    tips, tip_distance, tip_normals, variance, negative, points, gpis_depth, within = jax.tree_util.tree_map(
+        np.asarray, _evaluate(problem, states))
     states = jax.tree_util.tree_map(np.asarray, states)
-    success = (states.reason == CONVERGED) & within
+    if mesh_distance is not None:
+        batch, count = points.shape[:2]
+        penetration = np.maximum(-mesh_distance(points.reshape(-1, 3)).reshape(batch, count).min(axis=1), 0.0)
+    else:
+        penetration = gpis_depth
+    self_penetration, _ = self_penetration_mujoco(problem.hand, states.q)
+    tol = config.evaluation.penetration_tol
+    converged = (states.reason == CONVERGED) & within
+    on_surface = within & np.all(np.abs(tip_distance) <= tolerances.position_tol + tolerances.surface_tol, axis=1)
     centre = problem.gpis.centre
-    epsilon = epsilon_batch(states.attractors, -normals, centre,
-                            torque_scale(problem.surface_points, centre), config.quality)
+    epsilon = np.asarray(epsilon_batch(tips, -tip_normals, centre, torque_scale(problem.surface_points, centre),
+                                       config.quality))
+    quality = np.where(on_surface, epsilon, 0.0)
+    collision_free = penetration < tol
+    self_collision_free = np.asarray(self_penetration) < tol
+    force_closure = quality > 0
     return GraspResult(
-        palm_pos=states.palm_pos, palm_rot=states.palm_rot, q=states.q, success=success,
-        collision_free=success & (penetration < config.evaluation.penetration_tol), reason=states.reason,
-        steps=states.steps, position_error=states.position_error,
-        normal_error_deg=np.degrees(states.normal_error), contact_points=states.attractors,
-        contact_normals=normals, contact_variance=variance, variance_negative=negative,
-        penetration=penetration, within_limits=within, quality=np.where(success, np.asarray(epsilon), 0.0),
+        palm_pos=states.palm_pos, palm_rot=states.palm_rot, q=states.q, converged=converged,
+        on_surface=on_surface, collision_free=collision_free, self_collision_free=self_collision_free,
+        force_closure=force_closure, feasible=on_surface & collision_free & self_collision_free & force_closure,
+        reason=states.reason, steps=states.steps, position_error=states.position_error,
+        normal_error_deg=np.degrees(states.normal_error), contact_points=tips, contact_normals=tip_normals,
+        attractors=states.attractors, contact_variance=variance, variance_negative=negative,
+        penetration=penetration, self_penetration=np.asarray(self_penetration), within_limits=within, quality=quality,
     )
 
 
@@ -97,36 +147,52 @@ def _statistics(values: np.ndarray) -> dict:
             "mean": float(values.mean()), "p90": float(np.percentile(values, 90)), "max": int(values.max())}
 
 
+def _median(values):
+    return float(np.median(values)) if values.size else None
+
+
 def result_rates(result: GraspResult) -> dict:
-    """The rates and statistics of a batch (the outcome part of ``results.json``)."""
-    success = result.success
-    return {
-        "poses": int(len(success)),
-        "success_rate": float(success.mean()),
-        "collision_free_rate": float(result.collision_free.mean()),
-        "successes": int(success.sum()),
+    """The rates and statistics of a batch (the outcome part of ``results.json``; see the module docstring)."""
+    converged, feasible = result.converged, result.feasible
+    rates = {
+        "poses": int(len(converged)),
+        "converged_rate": float(converged.mean()),
+        "collision_free_rate": float((converged & result.collision_free).mean()),
+        "self_collision_free_rate": float((converged & result.self_collision_free).mean()),
+        "force_closure_rate": float((converged & result.force_closure).mean()),
+        "feasible_rate": float(feasible.mean()),
+        "converged": int(converged.sum()),
+        "feasible": int(feasible.sum()),
+        "force_closure_share_of_collision_free_converged": (
+            float(result.force_closure[converged & result.collision_free].mean())
+            if (converged & result.collision_free).any() else None),
         "reasons": {name: int(np.sum(result.reason == code)) for code, name in REASONS.items() if code},
         "steps_all": _statistics(result.steps),
-        "steps_success": _statistics(result.steps[success]),
-        "quality_mean_success": float(result.quality[success].mean()) if success.any() else 0.0,
-        "penetration_median_success_m": float(np.median(result.penetration[success])) if success.any() else None,
+        "steps_converged": _statistics(result.steps[converged]),
+        "quality_mean_converged": float(result.quality[converged].mean()) if converged.any() else 0.0,
+        "quality_mean_feasible": float(result.quality[feasible].mean()) if feasible.any() else 0.0,
+        "penetration_median_converged_m": _median(result.penetration[converged]),
+        "penetration_median_feasible_m": _median(result.penetration[feasible]),
+        "self_penetration_median_converged_m": _median(result.self_penetration[converged]),
     }
+    return rates
 
 
 def results_document(result: GraspResult, *, hand, object_name: str, object_source: str, method: str,
                      fit_report: gp.FitReport, torque_scale_m: float, timing: dict, device: str,
-                     dtype: str, config: Config) -> dict:
+                     dtype: str, config: Config, penetration_source: str = "gpis") -> dict:
     """The ``results.json`` schema: what was planned, how it went, how long it took, with what config.
 
     ``timing``: ``wall_s_total``, ``run_s`` (planning without compile), ``compile_s``, ``iterations``.
     """
-    batch = len(result.success)
+    batch = len(result.converged)
     iterations = max(timing["iterations"], 1)
     return {
         "hand": {"name": hand.name, "dof": int(hand.dof), "fingers": list(hand.finger_names)},
         "object": {"name": object_name, "source": str(object_source)},
         "method": method,
         **result_rates(result),
+        "penetration_source": penetration_source,
         "gpis": dataclasses.asdict(fit_report),
         "torque_scale_m": torque_scale_m,
         "timing": {

@@ -22,6 +22,7 @@ import numpy as np
 
 from gpis_jax import files
 from gpis_jax import gpis as gp
+from gpis_jax.mesh_distance import MeshDistance
 from gpis_jax.pipeline import fit_object
 from hands.kinematics import load_hand
 
@@ -90,12 +91,14 @@ def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, me
                               chunk_steps=chunk_steps)
     if bar is not None:
         bar.close()
-    result = summarize(problem, states, config)
+    mesh_distance = MeshDistance(source.mesh, name=source.name) if source.mesh is not None else None
+    result = summarize(problem, states, config, mesh_distance=mesh_distance)
     timing["wall_s_total"] = time.perf_counter() - started
     summary = results_document(
         result, hand=hand, object_name=source.name, object_source=source.source, method=method,
         fit_report=fit_report, torque_scale_m=torque_scale(problem.surface_points, problem.gpis.centre),
-        timing=timing, device=device_description(), dtype=jnp.dtype(dtype).name, config=config)
+        timing=timing, device=device_description(), dtype=jnp.dtype(dtype).name, config=config,
+        penetration_source="mesh" if mesh_distance is not None else "gpis")
     return Sweep(summary=summary, result=result, grid=grid, gpis=model, hand=hand,
                  surface_points=np.asarray(samples.points))
 

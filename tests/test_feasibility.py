@@ -1,0 +1,184 @@
+"""Grasps a hand can take: clearance tasks, opposition, spacing and the levels of success."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from gpis_jax import gpis as gp
+from gpis_jax.pipeline import fit_object
+from hands.kinematics import load_hand, points_and_jacobian
+from planners import attractors as att
+from planners.clearance import clearance_points, clearance_rows
+from planners.config import Config, GridConfig, PlannerConfig, apply_overrides, load_config
+from planners.grid import palm_grid
+from planners.planner import initial_states, make_problem, plan_step
+from planners.quality import epsilon_batch
+from planners.result import LEVELS, summarize
+from planners.sweep import run_sweep
+from planners.tables import CONFIG_DIR
+
+PAPER = load_config(CONFIG_DIR / "paper.toml")
+
+
+@pytest.fixture(scope="module")
+def dora():
+    return load_hand("dora")
+
+
+@pytest.fixture(scope="module")
+def sphere_problem(dora):
+    fitted = fit_object("sphere")
+    return make_problem(dora, fitted.model, fitted.samples.points, jnp.float64), fitted
+
+
+def _state_at(problem, palm_pos, palm_rot):
+    states = initial_states(problem, np.asarray(palm_pos)[None], np.asarray(palm_rot)[None], Config().planner)
+    return jax.tree_util.tree_map(lambda x: x[0], states)
+
+
+def test_points_jacobian_matches_mujoco_c(dora):
+    points = clearance_points(dora)
+    rng = np.random.default_rng(0)
+    q = rng.uniform(np.asarray(dora.q_lower), np.asarray(dora.q_upper))
+    palm_rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    palm_rot *= np.linalg.det(palm_rot)
+    palm_pos = rng.normal(size=3) * 0.1
+    positions, jacobian = points_and_jacobian(dora, palm_pos, palm_rot, q, points.body, points.offset)
+    model, data = dora.mj_model, mujoco.MjData(dora.mj_model)
+    data.qpos[np.asarray(dora.qpos_adr)] = q
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_comPos(model, data)
+    for k in np.linspace(0, len(points.body) - 1, 12).astype(int):
+        body = points.body[k]
+        point_palm = data.xpos[body] + data.xmat[body].reshape(3, 3) @ points.offset[k]
+        np.testing.assert_allclose(positions[k], palm_pos + palm_rot @ point_palm, atol=1e-12)
+        jacp = np.zeros((3, model.nv))
+        mujoco.mj_jac(model, data, jacp, None, point_palm, body)
+        joints = palm_rot @ jacp[:, [model.jnt_dofadr[j] for j in dora.joint_ids]]
+        np.testing.assert_allclose(jacobian[k, :, 6:], joints, atol=1e-12)
+        # palm twist: v + w x (p - palm_pos), finite differences of the palm translation/rotation
+        np.testing.assert_allclose(jacobian[k, :, :3], np.eye(3), atol=0)
+        lever = positions[k] - palm_pos
+        for axis in range(3):
+            w = np.zeros(3)
+            w[axis] = 1.0
+            np.testing.assert_allclose(jacobian[k, :, 3 + axis], np.cross(w, lever), atol=1e-12)
+
+
+def test_link_inside_sphere_is_pushed_out(sphere_problem):
+    problem, fitted = sphere_problem
+    hand = problem.hand
+    config = dataclasses.replace(Config().planner, alpha=0.0, beta=0.0)  # only the clearance task acts
+    # the palm (a non-fingertip link) sunk 1 cm into the sphere of radius 4 cm, facing the centre
+    centre = np.asarray(fitted.model.centre)
+    palm_rot = np.eye(3)
+    approach = np.asarray(hand.approach_axis)
+    palm_pos = centre - approach * 0.03
+    state = _state_at(problem, palm_pos, palm_rot)
+    rows = clearance_rows(hand, problem.clearance_points, problem.spheres, problem.gpis,
+                          state.palm_pos, state.palm_rot, state.q, config)
+    assert float(jnp.min(rows.object_clearance)) < -0.005
+    step = jax.jit(lambda s: plan_step(s, problem, config)[0])
+    for _ in range(60):
+        state = step(state)
+    rows = clearance_rows(hand, problem.clearance_points, problem.spheres, problem.gpis,
+                          state.palm_pos, state.palm_rot, state.q, config)
+    assert float(jnp.min(rows.object_clearance)) > -0.001
+
+
+def test_inactive_clearance_rows_leave_the_paper_step_unchanged(sphere_problem):
+    problem, fitted = sphere_problem
+    grid = palm_grid(problem.hand, fitted.samples.points, np.asarray(fitted.model.centre), GridConfig(4, 4))
+    paper = dataclasses.replace(PAPER.planner)
+    clearance_only = dataclasses.replace(paper, collision_gain=0.5, self_collision_gain=0.5)
+    state = _state_at(problem, grid.palm_pos[5], grid.palm_rot[5])
+    rows = clearance_rows(problem.hand, problem.clearance_points, problem.spheres, problem.gpis,
+                          state.palm_pos, state.palm_rot, state.q, clearance_only)
+    assert float(jnp.max(jnp.abs(rows.jacobian))) == 0.0  # far from everything: all rows inactive
+    a = plan_step(state, problem, paper)[0]
+    b = plan_step(state, problem, clearance_only)[0]
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-12, atol=1e-15)
+
+
+def test_min_norm_weights_find_the_nearest_hull_point():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        vectors = rng.normal(size=(4, 3))
+        vectors /= np.linalg.norm(vectors, axis=1, keepdims=True)
+        weights = np.asarray(att.min_norm_weights(jnp.asarray(vectors), iterations=400))
+        assert np.all(weights >= -1e-12) and abs(weights.sum() - 1) < 1e-9
+        best = np.linalg.norm(weights @ vectors)
+        samples = rng.dirichlet(np.ones(4), size=20000)
+        assert best <= np.linalg.norm(samples @ vectors, axis=1).min() + 1e-4
+    opposed = jnp.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0]])
+    weights = att.min_norm_weights(opposed, iterations=400)
+    assert float(jnp.linalg.norm(weights @ opposed)) < 1e-6
+
+
+def test_opposition_bias_is_capped_and_vanishes_when_normals_balance():
+    config = Config().planner
+    parallel = jnp.array([[0.0, 0, 1], [0.0, 0.1, 0.995], [0.1, 0, 0.995]])
+    bias = att.opposition_bias(parallel / jnp.linalg.norm(parallel, axis=1, keepdims=True), config)
+    cap = 0.5 * np.sin(np.deg2rad(config.normal_tol_deg))
+    assert float(jnp.max(jnp.linalg.norm(bias, axis=1))) <= cap + 1e-12
+    assert float(jnp.min(bias[:, 2])) < 0  # every attractor is turned away from the shared normal
+    balanced = jnp.array([[1.0, 0, 0], [-0.5, 0.866, 0], [-0.5, -0.866, 0]])
+    assert float(jnp.max(jnp.abs(att.opposition_bias(balanced, config)))) < 1e-3
+
+
+def test_spacing_push_separates_close_attractors_only():
+    attractors = jnp.array([[0.0, 0, 0], [0.01, 0, 0], [0.1, 0, 0]])
+    push = np.asarray(att.spacing_push(attractors, 0.03))
+    np.testing.assert_allclose(push[0], [-0.02, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(push[1], [0.02, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(push[2], 0.0, atol=1e-12)
+
+
+def test_coplanar_contacts_are_not_force_closure_and_a_symmetric_sphere_grasp_is():
+    centre = jnp.zeros(3)
+    face = jnp.array([[[0.01, 0.0, 0.03], [-0.01, 0.01, 0.03], [0.0, -0.01, 0.03]]])  # three on the top face
+    face_normals = jnp.broadcast_to(jnp.array([0.0, 0.0, -1.0]), face.shape)
+    assert float(epsilon_batch(face, face_normals, centre, 0.05)[0]) == 0.0
+    angles = 2 * np.pi * np.arange(3) / 3
+    points = 0.04 * np.stack([np.cos(angles), np.sin(angles), np.zeros(3)], 1)[None]
+    assert float(epsilon_batch(jnp.asarray(points), -jnp.asarray(points) / 0.04, centre, 0.04)[0]) > 0.05
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("config_name", ["improved", "paper"])
+def test_levels_are_consistent_on_a_small_sweep(config_name):
+    config = Config() if config_name == "improved" else PAPER
+    sweep = run_sweep("dora", "sphere", apply_overrides(config, poses=9, max_steps=300), progress=False)
+    result, summary = sweep.result, sweep.summary
+    for level in LEVELS:
+        assert getattr(result, level).dtype == bool
+    np.testing.assert_array_equal(result.feasible, result.on_surface & result.collision_free
+                                  & result.self_collision_free & result.force_closure)
+    np.testing.assert_array_equal(result.force_closure, result.quality > 0)
+    np.testing.assert_array_equal(result.collision_free, result.penetration < Config().evaluation.penetration_tol)
+    assert summary["penetration_source"] == "mesh"
+    assert summary["feasible_rate"] == pytest.approx(result.feasible.mean())
+    assert result.converged.any(), "the sphere should be graspable from some of 9 poses"
+    assert np.all(result.on_surface[result.converged]), "a converged plan has its fingertips on the surface"
+
+
+@pytest.mark.slow
+def test_palm_inside_the_object_is_never_feasible(sphere_problem):
+    problem, fitted = sphere_problem
+    config = apply_overrides(Config(), max_steps=150)
+    centre = np.asarray(fitted.model.centre)
+    palm_pos = np.stack([centre, centre + [0.01, 0, 0]])
+    palm_rot = np.stack([np.eye(3), np.eye(3)])
+    from planners.planner import plan
+
+    states, _ = plan(problem, palm_pos, palm_rot, config.planner)
+    result = summarize(problem, states, config)
+    for k in range(2):
+        # either the hand left the object, or the pose is not counted feasible
+        assert (result.penetration[k] < config.evaluation.penetration_tol) or not result.feasible[k]
+    assert not np.any(result.feasible & (result.penetration >= config.evaluation.penetration_tol))

@@ -10,13 +10,15 @@ The joint-space baseline runs on the 3-finger hand, judged by the same grasp-lev
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 import time
 from pathlib import Path
 
-from gpis_jax import files
-from planners.config import Config, apply_overrides, load_config
-from planners.sweep import device_description, run_sweep
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # from a checkout: benchmarks.* importable
+
+from benchmarks.harness import write_results  # noqa: E402
+from planners.config import Config, apply_overrides, load_config  # noqa: E402
+from planners.sweep import device_description, run_sweep  # noqa: E402
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -57,9 +59,9 @@ def main(argv=None):
                       f"| **{100 * row['feasible_rate']:.1f}%** | {mm(row['penetration_median_converged_m'])} / "
                       f"{mm(row['penetration_median_feasible_m'])} | {row['quality_mean_feasible']:.4f} "
                       f"| {row['planning_s']:.1f} (+{row['compile_s']:.1f}) |", flush=True)
-    payload = {"device": device_description(), "poses": args.poses, "rows": rows}
-    files.write_all(Path(args.out).parent, {Path(args.out).name: files.json_bytes(payload)})
-    print(json.dumps({"device": payload["device"]}))
+    print(f"device: {device_description()}")
+    write_results(args.out, "feasibility per level (run_sweep)", {"poses": args.poses, "hands": args.hands,
+                  "objects": args.objects, "methods": args.methods}, rows)
 
 
 if __name__ == "__main__":

@@ -40,6 +40,8 @@ class PlannerConfig:
     surface_tol: float = 0.001  # converged: every attractor within this of the GPIS zero level (m)
     collision_gain: float = 0.5  # link-object clearance task: share of a violation corrected per step (0: off, the paper)
     link_clearance: float = 0.004  # clearance the non-fingertip links keep from the GPIS surface (m)
+    tip_clearance: float = -0.0015  # fingertip (distal) links may sink at most this deep, the pads touching (m; negative: inside)
+    clearance_weight: float = 1.0  # weight of an active clearance row against the fingertip task's rows (least squares)
     self_collision_gain: float = 0.5  # link-link clearance task: share of a violation corrected per step (0: off, the paper)
     self_clearance: float = 0.002  # clearance kept between links of different fingers / the palm (m)
     attractor_spacing: float = 1.0  # attractors of different fingers keep this many fingertip widths apart (0: off, the paper)
@@ -56,7 +58,8 @@ class PlannerConfig:
         require(self.joint_limit_rule in ("paper", "one_sided"), section, f"joint_limit_rule must be 'paper' or 'one_sided', got {self.joint_limit_rule!r}")
         require(self.palm_target in ("centre", "interior"), section, f"palm_target must be 'centre' or 'interior', got {self.palm_target!r}")
         require(self.max_steps >= 1, section, "max_steps must be >= 1")
-        for name in ("alpha", "beta", "k_tan", "k_nml", "collision_gain", "link_clearance", "self_collision_gain",
+        require(self.tip_clearance <= self.link_clearance, section, "tip_clearance must be <= link_clearance")
+        for name in ("alpha", "beta", "k_tan", "k_nml", "collision_gain", "link_clearance", "clearance_weight", "self_collision_gain",
                      "self_clearance", "attractor_spacing", "k_spacing", "opposition_gain"):
             require(getattr(self, name) >= 0, section, f"{name} must be >= 0")
         for name in ("damping", "attractor_damping", "max_palm_step", "max_palm_rotation_step",

@@ -54,7 +54,7 @@ Implementations
       that the origin is not strictly inside, and the result is then exactly 0.
 
     Measured agreement (float64, defaults, random contacts on random spheres and ellipsoids, the
-    generator of ``benchmarks/bench_quality.py``): on 17,600 grasps (10,000 with mu = 0.6, E = 8 and
+    generator of ``benchmarks/grasps.py``): on 17,600 grasps (10,000 with mu = 0.6, E = 8 and
     3 or 4 contacts, 2,000 with 5 contacts, 5,600 with mu in {0.2, 1.0} or E in {4, 16}) every value
     equals Qhull's to 1e-9 (max abs error 6e-16), with no false or missed force closure. The
     method is not exact in principle: a walk can stop at a facet that is only locally nearest,

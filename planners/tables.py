@@ -96,9 +96,10 @@ def _quality(value):
 
 def run_facts(summary: dict) -> dict:
     """The per-run line of the tables from a sweep's ``results.json`` dict."""
-    return {"success_rate": summary["success_rate"], "collision_free_rate": summary["collision_free_rate"],
-            "quality_mean_success": summary["quality_mean_success"],
-            "median_steps_success": summary["steps_success"].get("median"),
+    return {"converged_rate": summary["converged_rate"], "feasible_rate": summary["feasible_rate"],
+            "collision_free_rate": summary["collision_free_rate"], "force_closure_rate": summary["force_closure_rate"],
+            "quality_mean_feasible": summary["quality_mean_feasible"],
+            "median_steps_converged": summary["steps_converged"].get("median"),
             "us_per_pose_step": summary["timing"]["us_per_pose_step_amortised"],
             "wall_s_plan": summary["timing"]["wall_s_plan_without_compile"],
             "compile_s": summary["timing"]["compile_s"], "poses": summary["poses"], "device": summary["device"]}
@@ -132,29 +133,33 @@ def compute_tables(objects=PAPER_OBJECTS, configs: dict | None = None, *, progre
 
     md = ["# Reproduction of the paper's Tables I-III", "",
           "Ours beside the paper's (difference in brackets). Objects are our stand-ins unless paths were given.", ""]
-    t1 = rates(table1, "success_rate")
-    md.append(_markdown_table("Table I: planning success rate", labels,
+    t1 = rates(table1, "converged_rate")
+    md.append(_markdown_table("Table I: planning success rate (converged, the paper's measure)", labels,
                               [(ROW_NAMES[h], t1[h], PAPER["table1"].get(h)) for h in t1], _percent))
-    t1c = rates(table1, "collision_free_rate")
-    md.append(_markdown_table("Table I (ours only): collision-free success rate (no hand link inside the object)", labels,
-                              [(ROW_NAMES[h], t1c[h], None) for h in t1c], _percent))
-    t2 = rates(table2, "success_rate")
-    md.append(_markdown_table("Table II: success rate, baseline vs proposed (3-finger hand)", labels,
+    t1c = rates(table1, "feasible_rate")
+    md.append(_markdown_table("Table I (ours): feasible rate (on the surface, collision-free, self-collision-free, "
+                              "force closure)", labels, [(ROW_NAMES[h], t1c[h], None) for h in t1c], _percent))
+    t2 = rates(table2, "feasible_rate")
+    md.append(_markdown_table("Table II: feasible rate, baseline vs proposed (3-finger hand, same grasp-level test)", labels,
                               [(ROW_NAMES[m], t2[m], PAPER["table2"].get(m)) for m in t2], _percent))
-    t3 = rates(table3, "quality_mean_success")
+    t2c = rates(table2, "converged_rate")
+    md.append(_markdown_table("Table II (ours): under the old test (every fingertip normal within normal_tol_deg)", labels,
+                              [(ROW_NAMES[m], t2c[m], None) for m in t2c], _percent))
+    t3 = rates(table3, "quality_mean_feasible")
     md.append(_markdown_table("Table III: average quality of feasible grasps (Ferrari-Canny, CoF "
                               f"{configs['table3'].quality.friction})", labels,
                               [(ROW_NAMES[m], t3[m], PAPER["table3"].get(m)) for m in t3], _quality))
-    md.append("### Per run\n\n| hand | object | method | success | collision-free | mean quality | median steps | us/pose-step | planning s | compile s |\n|---|---|---|---|---|---|---|---|---|---|")
+    md.append("### Per run\n\n| hand | object | method | converged | feasible | mean quality (feasible) | median steps (converged) | us/pose-step | planning s | compile s |\n|---|---|---|---|---|---|---|---|---|---|")
     per_run = []
     for (hand, obj, method, _), sweep in cache.items():
         facts = run_facts(sweep.summary)
         per_run.append({"hand": hand, "object": obj, "method": method, **facts})
-        md.append(f"| {hand} | {Path(obj).stem} | {method} | {_percent(facts['success_rate'])} | {_percent(facts['collision_free_rate'])} "
-                  f"| {facts['quality_mean_success']:.4f} | {facts['median_steps_success']} | {facts['us_per_pose_step']:.1f} "
+        md.append(f"| {hand} | {Path(obj).stem} | {method} | {_percent(facts['converged_rate'])} | {_percent(facts['feasible_rate'])} "
+                  f"| {facts['quality_mean_feasible']:.4f} | {facts['median_steps_converged']} | {facts['us_per_pose_step']:.1f} "
                   f"| {facts['wall_s_plan']:.1f} | {facts['compile_s']:.1f} |")
     md.append(f"\nDevice: {per_run[0]['device'] if per_run else '?'}\n")
-    payload = {"paper": PAPER, "table1": t1, "table1_collision_free": t1c, "table2": t2, "table3": t3, "runs": per_run,
+    payload = {"paper": PAPER, "table1": t1, "table1_feasible": t1c, "table2": t2, "table2_converged": t2c, "table3": t3,
+               "runs": per_run,
                "configs": {k: v.to_dict() for k, v in configs.items()}}
     return Tables(payload=payload, markdown="\n".join(md), runs=runs, labels=labels, configs=configs)
 

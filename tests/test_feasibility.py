@@ -81,13 +81,13 @@ def test_link_inside_sphere_is_pushed_out(sphere_problem):
     state = _state_at(problem, palm_pos, palm_rot)
     rows = clearance_rows(hand, problem.clearance_points, problem.spheres, problem.gpis,
                           state.palm_pos, state.palm_rot, state.q, config)
-    assert float(jnp.min(rows.object_clearance)) < -0.005
+    assert float(jnp.max(rows.object_violation)) > 0.005
     step = jax.jit(lambda s: plan_step(s, problem, config)[0])
     for _ in range(60):
         state = step(state)
     rows = clearance_rows(hand, problem.clearance_points, problem.spheres, problem.gpis,
                           state.palm_pos, state.palm_rot, state.q, config)
-    assert float(jnp.min(rows.object_clearance)) > -0.001
+    assert float(jnp.max(rows.object_violation)) < 0.001
 
 
 def test_inactive_clearance_rows_leave_the_paper_step_unchanged(sphere_problem):

@@ -29,13 +29,26 @@ def test_block_kernel_autodiff_equals_closed_form_eq45_48():
         np.testing.assert_allclose(auto, closed, rtol=1e-10, atol=1e-10)
 
 
-def test_block_kernel_at_r_zero():
-    kernel = ThinPlate(jnp.array(PSI))
-    x = jnp.array([0.1, -0.2, 0.3])
-    auto = autodiff_block_kernel(kernel, x, x)
-    expected = np.diag([PSI**3, 6 * PSI, 6 * PSI, 6 * PSI])  # Eq. 41, 45, 47 at r = 0
-    np.testing.assert_allclose(auto, expected, atol=1e-12)
-    np.testing.assert_allclose(thin_plate_blocks_closed_form(PSI, x, x), expected, atol=1e-12)
+@pytest.mark.parametrize("psi", [PSI, 0.7])
+@pytest.mark.parametrize("x", [[0.1, -0.2, 0.3], [0.0, 0.0, 0.0], [-0.45, 0.05, 0.4]])
+def test_block_kernel_at_r_zero(psi, x):
+    """At r = 0 (x_a = x_b): cov(l, l) = psi^3 (Eq. 41), cov(n, l) = cov(l, n) = 0 (Eq. 45-46) and
+    cov(n, n) = 6 psi I (Eq. 47, the outer-product term of Eq. 48 -> 0): for the autodiff kernel, the
+    closed form and the dispatching ``block_kernel``; and it is the limit of the kernel as r -> 0."""
+    kernel = ThinPlate(jnp.array(psi))
+    x = jnp.asarray(x)
+    routes = {"autodiff": autodiff_block_kernel(kernel, x, x), "closed form": thin_plate_blocks_closed_form(psi, x, x),
+              "block_kernel": block_kernel(kernel, x, x)}
+    for name, k in routes.items():
+        k = np.asarray(k)
+        assert k.shape == (4, 4), name
+        np.testing.assert_allclose(k[0, 0], psi**3, rtol=1e-14, err_msg=name)  # value
+        np.testing.assert_array_equal(k[0, 1:], np.zeros(3), err_msg=name)  # cov(l_a, n_b): exactly 0
+        np.testing.assert_array_equal(k[1:, 0], np.zeros(3), err_msg=name)  # cov(n_a, l_b): exactly 0
+        np.testing.assert_allclose(k[1:, 1:], 6.0 * psi * np.eye(3), rtol=1e-14, atol=1e-15, err_msg=name)
+    expected = np.asarray(routes["closed form"])
+    for step in np.array([[1.0, 0, 0], [0, -1.0, 0], [0.6, 0.0, 0.8]]) * 1e-9:
+        np.testing.assert_allclose(autodiff_block_kernel(kernel, x, x + step), expected, atol=1e-7)
 
 
 def test_block_kernel_symmetry_eq46():

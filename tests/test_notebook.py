@@ -18,4 +18,4 @@ def test_experiment_notebook_executes(tmp_path, monkeypatch):
     NotebookClient(notebook, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
     outputs = [o for cell in notebook.cells if cell.cell_type == "code" for o in cell.get("outputs", [])]
     assert not [o for o in outputs if o.get("output_type") == "error"]
-    assert any("success_rate" in o.get("text", "") for o in outputs)
+    assert any("feasible_rate" in o.get("text", "") for o in outputs)

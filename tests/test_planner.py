@@ -15,9 +15,9 @@ from planners import attractors as att
 from planners.config import GridConfig, PlannerConfig
 from planners.grid import palm_grid
 from planners.ik import damped_pinv, ik_velocity, task_deviation, task_jacobian, task_value
-from planners.planner import CONVERGED, Problem, advance, initial_states, plan, plan_step, plan_trace
+from planners.planner import CONVERGED, advance, initial_states, make_problem, plan, plan_step, plan_trace
 
-CONFIG = PlannerConfig(max_steps=400, chunk_steps=400)
+CONFIG = PlannerConfig(max_steps=400)
 # Eager MJX is slow op-by-op dispatch: jit what the tests call directly.
 frames_jit = jax.jit(fingertip_frames)
 jacobian_jit = jax.jit(hand_jacobian)
@@ -32,7 +32,7 @@ def dora():
 def sphere_problem(dora):
     samples = sample_surface(load_object("sphere"), count=60, seed=0)
     model, _ = gp.fit(samples.points, samples.normals)
-    return Problem(hand=dora, gpis=model, surface_points=jnp.asarray(samples.points)), samples
+    return make_problem(dora, model, samples.points, jnp.float64), samples
 
 
 @pytest.fixture(scope="module")
@@ -130,8 +130,62 @@ def test_attractor_init_lands_on_surface_along_ray(sphere_problem):
     offset = start - problem.gpis.centre
     np.testing.assert_allclose(offset / jnp.linalg.norm(offset), direction, atol=1e-6)
     assert float(jnp.linalg.norm(offset)) == pytest.approx(0.04, abs=1.5e-3)  # sphere radius
-    inside = att.init_attractor(problem.gpis, problem.gpis.centre + 0.001, problem.surface_points, CONFIG)
-    assert np.all(np.isfinite(inside))  # fallback: the nearest surface sample
+
+
+def nearest_to_segment(candidates, start, end):
+    """Brute force: index of the row of ``candidates`` (m, 3) nearest to the segment start-end, and
+    the gap (m) between the nearest and the second-nearest distance."""
+    candidates, start, end = (np.asarray(a, dtype=np.float64) for a in (candidates, start, end))
+    axis = end - start
+    t = np.clip((candidates - start) @ axis / max(axis @ axis, 1e-30), 0.0, 1.0)
+    distance = np.linalg.norm(candidates - (start + t[:, None] * axis), axis=1)
+    order = np.argsort(distance)
+    return int(order[0]), float(distance[order[1]] - distance[order[0]])
+
+
+def test_attractor_init_falls_back_to_sample_nearest_the_ray_segment(sphere_problem):
+    """No sign change on the fingertip-to-interior ray (fingertip inside): the start is exactly the
+    training surface sample nearest to that segment."""
+    problem, _ = sphere_problem
+    gpis, samples = problem.gpis, np.asarray(problem.surface_points)
+    interior = np.asarray(gpis.interior)
+    rng = np.random.default_rng(7)
+    directions = rng.normal(size=(6, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    # inside the 4 cm sphere at several depths, plus the degenerate zero-length ray (tip = interior)
+    tips = np.concatenate([interior + directions * np.linspace(0.005, 0.034, 6)[:, None], interior[None]])
+    value_along = jax.jit(jax.vmap(jax.vmap(lambda p: gp.value(gpis, p))))
+    ts = np.linspace(0.0, 1.0, 200)[:, None]
+    rays = tips[:, None, :] + ts * (interior - tips)[:, None, :]
+    assert np.all(np.asarray(value_along(jnp.asarray(rays))) < 0)  # precondition: no sign change
+    starts = jax.jit(jax.vmap(lambda tip: att.init_attractor(gpis, tip, problem.surface_points, CONFIG)))(jnp.asarray(tips))
+    for tip, start in zip(tips, np.asarray(starts)):
+        expected, gap = nearest_to_segment(samples, tip, interior)
+        assert gap > 1e-6  # a unique nearest sample, so the comparison is exact
+        np.testing.assert_array_equal(start, samples[expected])
+
+
+def test_attractor_fallback_measures_distance_to_the_segment_not_its_ends(sphere_problem):
+    """Candidates placed so that the nearest to the segment differs from the nearest to the
+    fingertip, to the interior point and to the unclipped line: only the segment rule picks index 0."""
+    problem, _ = sphere_problem
+    gpis = problem.gpis
+    interior = np.asarray(gpis.interior)
+    tip = interior + np.array([0.03, 0.0, 0.0])  # inside the sphere: no sign change on the ray
+    candidates = np.array([
+        interior + [0.015, 0.004, 0.0],     # 4 mm from the middle of the segment: the answer
+        tip + [0.0045, 0.0, 0.0001],        # 4.5 mm beyond the tip: nearest to the fingertip
+        interior + [-0.005, 0.0, 0.0],      # on the line, 5 mm beyond the interior end: nearest to the line
+        interior + [-0.0045, 0.0, 0.0001],  # 4.5 mm beyond the interior end: nearest to the interior point
+    ])
+    expected, gap = nearest_to_segment(candidates, tip, interior)
+    assert expected == 0 and gap > 4e-4
+    axis = (interior - tip) / np.linalg.norm(interior - tip)
+    off_line = (candidates - tip) - np.outer((candidates - tip) @ axis, axis)
+    for other_rule in (candidates - tip, candidates - interior, off_line):
+        assert np.argmin(np.linalg.norm(other_rule, axis=1)) != 0
+    start = jax.jit(lambda t, c: att.init_attractor(gpis, t, c, CONFIG))(jnp.asarray(tip), jnp.asarray(candidates))
+    np.testing.assert_array_equal(np.asarray(start), candidates[0])
 
 
 def test_attractor_slides_to_opposing_normal_on_sphere(sphere_problem):
@@ -148,7 +202,7 @@ def test_attractor_slides_to_opposing_normal_on_sphere(sphere_problem):
 
 def test_plans_converge_on_sphere_with_opposing_normals(sphere_problem, sphere_grid):
     problem, _ = sphere_problem
-    states, _ = plan(problem, sphere_grid.palm_pos, sphere_grid.palm_rot, CONFIG)
+    states, _ = plan(problem, sphere_grid.palm_pos, sphere_grid.palm_rot, CONFIG, chunk_steps=400)
     converged = np.asarray(states.reason) == CONVERGED
     assert converged.mean() >= 0.75
     tips, normals = jax.jit(jax.vmap(lambda p, r, q: fingertip_frames(problem.hand, p, r, q)))(states.palm_pos, states.palm_rot, states.q)
@@ -161,18 +215,46 @@ def test_plans_converge_on_sphere_with_opposing_normals(sphere_problem, sphere_g
     assert np.all(q >= np.asarray(problem.hand.q_lower) - 1e-12) and np.all(q <= np.asarray(problem.hand.q_upper) + 1e-12)
 
 
-def test_batched_equals_sequential(sphere_problem, sphere_grid):
+SHORT = dataclasses.replace(CONFIG, max_steps=60)
+
+
+@pytest.fixture(scope="module")
+def batch_of_8(sphere_problem, sphere_grid):
+    """8 initial states and the same batch after ``SHORT.max_steps`` steps of one jitted ``advance``."""
     problem, _ = sphere_problem
-    config = dataclasses.replace(CONFIG, max_steps=60, chunk_steps=60)
-    states = initial_states(problem, sphere_grid.palm_pos[:8], sphere_grid.palm_rot[:8], config)
-    batched, _ = jax.jit(advance, static_argnums=(2, 3))(states, problem, config, 60)
-    step = jax.jit(lambda s: plan_step(s, problem, config)[0])
+    states = initial_states(problem, sphere_grid.palm_pos[:8], sphere_grid.palm_rot[:8], SHORT)
+    batched, _ = jax.jit(advance, static_argnums=(2, 3))(states, problem, SHORT, SHORT.max_steps)
+    return states, batched
+
+
+def assert_states_close(got, expected):
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(expected)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-7, atol=1e-9)
+
+
+def test_batched_equals_sequential(sphere_problem, batch_of_8):
+    problem, _ = sphere_problem
+    states, batched = batch_of_8
+    step = jax.jit(lambda s: plan_step(s, problem, SHORT)[0])
     for i in range(8):
         single = jax.tree_util.tree_map(lambda x: x[i], states)
-        for _ in range(60):
+        for _ in range(SHORT.max_steps):
             single = step(single)
-        for got, expected in zip(jax.tree_util.tree_leaves(single), jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda x: x[i], batched))):
-            np.testing.assert_allclose(np.asarray(got), np.asarray(expected), rtol=1e-7, atol=1e-9)
+        assert_states_close(single, jax.tree_util.tree_map(lambda x: x[i], batched))
+
+
+def test_chunk_size_does_not_change_the_plan(sphere_problem, sphere_grid, batch_of_8):
+    """``plan``'s ``chunk_steps`` (25 here, not dividing max_steps = 60) only sets how often progress
+    is reported: the final states equal one uninterrupted loop's."""
+    problem, _ = sphere_problem
+    reports = []
+    chunked, timing = plan(problem, sphere_grid.palm_pos[:8], sphere_grid.palm_rot[:8], SHORT,
+                           progress=lambda done, steps: reports.append(steps), chunk_steps=25)
+    assert_states_close(chunked, batch_of_8[1])
+    assert reports == sorted(reports) and reports[0] <= 25 and timing["iterations"] == reports[-1]
+    assert np.all(np.asarray(chunked.steps) <= SHORT.max_steps)
+    with pytest.raises(ValueError, match="chunk_steps"):
+        plan(problem, sphere_grid.palm_pos[:2], sphere_grid.palm_rot[:2], SHORT, chunk_steps=0)
 
 
 def test_trace_records_decreasing_deviation(sphere_problem, sphere_grid):

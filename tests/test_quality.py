@@ -1,14 +1,23 @@
 """Tests of planners/quality.py: primitive wrenches, the Qhull epsilon and the JAX epsilon."""
 
+import sys
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gpis_jax.errors import ConfigError, GraspInputError, PointCloudError
-from planners.quality import (
+if str(Path(__file__).resolve().parents[1]) not in sys.path:  # benchmarks/ is not an installed package
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.grasps import random_grasps  # noqa: E402
+from gpis_jax.errors import ConfigError, GraspInputError, PointCloudError  # noqa: E402
+from planners.config import QualityConfig  # noqa: E402
+from planners.quality import (  # noqa: E402
     EPSILON_JAX_ABS_TOL,
     EPSILON_JAX_REL_TOL,
+    epsilon_batch,
     epsilon_jax,
     epsilon_qhull,
     friction_cone_edges,
@@ -244,10 +253,7 @@ def test_gradient_matches_finite_differences_of_qhull():
     # The perturbed tetrahedron's nearest facet holds all 8 edges of one cone (a degenerate vertex of
     # the polar polytope); the random grasps have simplicial nearest facets.
     tet = on_sphere(TETRAHEDRON + np.array([[0.1, 0, 0], [0, 0.2, 0], [0, 0, 0.1], [0.1, 0.1, 0]]))
-    spread = _random_grasps(12, 4, seed=20)
-    grasps = [(*tet, CENTRE, RADIUS)] + [
-        (spread["points"][i], spread["normals"][i], spread["centre"][i], spread["scale"][i]) for i in range(12)
-    ]
+    grasps = [(*tet, CENTRE, RADIUS)] + list(zip(*random_grasps(12, 4, seed=20)))
     grasps = [g for g in grasps if epsilon_qhull(*g) > 0][:4]
     assert len(grasps) == 4
     rng, step = np.random.default_rng(4), 1e-7
@@ -279,6 +285,24 @@ def test_invalid_arguments_raise_clear_errors():
         epsilon_jax(points, normals, CENTRE, RADIUS, directions=np.ones((10, 3)))
 
 
+@pytest.mark.parametrize("friction", [0.6, 0.3])
+def test_epsilon_batch_matches_qhull_with_the_config_friction(friction):
+    """``epsilon_batch`` (the planner's scorer: one body, B grasps) uses ``[quality]`` friction and edges."""
+    rng = np.random.default_rng(8)
+    grasps = [on_sphere(TETRAHEDRON + 0.25 * rng.normal(size=(4, 3))) for _ in range(5)]
+    one_sided = rng.normal(size=(4, 3))
+    one_sided[:, 2] = -np.abs(one_sided[:, 2]) - 0.8
+    grasps.append(on_sphere(one_sided))  # no force closure
+    points, normals = (np.stack(a) for a in zip(*grasps))
+    config = QualityConfig(friction=friction, num_edges=8)
+    values = np.asarray(epsilon_batch(points, normals, CENTRE, RADIUS, config))
+    reference = np.array([epsilon_qhull(p, n, CENTRE, RADIUS, mu=friction, num_edges=8) for p, n in zip(points, normals)])
+    assert values.shape == (6,) and reference[-1] == 0.0 and np.all(reference[:-1] > 0)
+    assert np.array_equal(values > 0, reference > 0)
+    assert np.all(values - reference >= -1e-12)
+    assert np.all(values - reference <= EPSILON_JAX_ABS_TOL + EPSILON_JAX_REL_TOL * reference)
+
+
 def test_make_directions_is_deterministic_unit_and_spread():
     d = make_directions(512, seed=5)
     assert d.shape == (512, 6)
@@ -294,28 +318,6 @@ def test_make_directions_is_deterministic_unit_and_spread():
 # -------------------------------------------------------------------------------------------------
 
 
-def _random_grasps(count, num_contacts, seed):
-    """Contacts on random spheres/ellipsoids (random pose), some spread, some clustered on one side."""
-    rng = np.random.default_rng(seed)
-    batch = {"points": [], "normals": [], "centre": [], "scale": []}
-    for index in range(count):
-        ellipsoid = index % 2 == 0
-        axes = rng.uniform(0.03, 0.12, 3) if ellipsoid else np.full(3, rng.uniform(0.03, 0.1))
-        d = rng.normal(size=(num_contacts, 3))
-        if index % 3 == 1:
-            d += 1.5 * rng.normal(size=3)  # clustered: often no force closure
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        local = d * axes
-        gradient = local / axes**2
-        rotation = np.linalg.qr(rng.normal(size=(3, 3)))[0]
-        centre = rng.normal(scale=0.2, size=3)
-        batch["points"].append(local @ rotation.T + centre)
-        batch["normals"].append(-(gradient / np.linalg.norm(gradient, axis=1, keepdims=True)) @ rotation.T)
-        batch["centre"].append(centre)
-        batch["scale"].append(axes.max())  # the radius: largest centre-to-surface distance
-    return {k: np.asarray(v) for k, v in batch.items()}
-
-
 @pytest.fixture(scope="module")
 def random_sets():
     """120 three-contact and 120 four-contact grasps with their Qhull and batched JAX epsilons.
@@ -325,7 +327,7 @@ def random_sets():
     """
     sets = {}
     for n in (3, 4):
-        g = _random_grasps(120, n, seed=10 + n)
+        g = dict(zip(("points", "normals", "centre", "scale"), random_grasps(120, n, seed=10 + n)))
         g["reference"] = np.array(
             [epsilon_qhull(p, nn, c, s) for p, nn, c, s in zip(g["points"], g["normals"], g["centre"], g["scale"])]
         )

@@ -4,16 +4,21 @@ CLI writes its files, refuses to overwrite, and fails cleanly on bad input."""
 import dataclasses
 import json
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from gpis_jax import gpis as gp
 from gpis_jax.objects import BUILTIN_OBJECTS
+from hands.kinematics import fingertip_frames
 from hands.spec import builtin_hands
+from planners.baseline import closing_directions
 from planners.cli import main
 from planners.config import Config, GridConfig, PlannerConfig
 from planners.sweep import SWEEP_FILES, run_sweep, write_sweep
 
-FULL_GRID = Config(planner=PlannerConfig(max_steps=25, chunk_steps=25))
+FULL_GRID = Config(planner=PlannerConfig(max_steps=25))
 # One small config for the other tests, so that they share one compilation (the CLI test too:
 # --poses 9 --max-steps 60 gives the same config).
 SMALL = Config(grid=GridConfig(num_azimuth=3, num_polar=3), planner=PlannerConfig(max_steps=60))
@@ -29,15 +34,15 @@ def assert_finite(sweep):
         value = np.asarray(value)
         if value.dtype.kind == "f":
             assert np.all(np.isfinite(value)), f"{name} has NaN/inf"
-    assert np.all(np.isfinite(sweep.quality))
+    assert np.all(np.isfinite(sweep.result.quality)) and np.all(sweep.result.quality[~sweep.result.on_surface] == 0)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("hand", builtin_hands())
 def test_full_400_pose_sweep_every_object_is_finite(hand):
     for obj in BUILTIN_OBJECTS:
-        sweep = run_sweep(hand, obj, FULL_GRID, progress=False)
-        assert sweep.result.success.shape == (400,)
+        sweep = run_sweep(hand, obj, FULL_GRID, progress=False, chunk_steps=25)
+        assert sweep.result.converged.shape == (400,)
         assert_finite(sweep)
         lower, upper = np.asarray(sweep.hand.q_lower), np.asarray(sweep.hand.q_upper)
         assert np.all(sweep.result.q >= lower - 1e-6) and np.all(sweep.result.q <= upper + 1e-6)
@@ -50,18 +55,71 @@ def test_same_result_twice(small_sweep):
     second = run_sweep("dora", "sphere", SMALL, progress=False)
     for a, b in zip(first.result, second.result):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    np.testing.assert_array_equal(first.quality, second.quality)
-    assert first.result.success.any()  # the run does plan something
+    np.testing.assert_array_equal(first.result.quality, second.result.quality)
+    assert first.result.converged.any()  # the run does plan something
 
 
-def test_baseline_sweep_runs_and_is_finite():
+def first_on_a_closing_path(q_finger, q_star, span, lower, upper, directions):
+    """Brute force: the smallest ``t`` in [0, 1] and the direction ``k`` for which the baseline's path
+    ``clip(q* + t d_k span)`` (one finger's joints) passes through ``q_finger``, and the residual (rad)."""
+    t = np.linspace(0.0, 1.0, 2001)
+    paths = np.clip(q_star + t[None, :, None] * directions[:, None, :] * span, lower, upper)  # (D, T, j)
+    residual = np.max(np.abs(paths - q_finger), axis=-1)
+    k, i = np.unravel_index(np.argmin(residual), residual.shape)
+    first = int(np.argmax(residual[k] <= residual[k, i] + 1e-12))
+    return int(k), float(t[first]), float(residual[k, i])
+
+
+def test_baseline_contacts_are_first_surface_crossings_of_its_closing_paths():
+    """Every contact the baseline reports is the fingertip (FK of the returned q, palm unmoved) at
+    the first surface crossing of one of its closing paths, with the normal error it reports; a
+    finger without one reports 180 deg; converged means all fingers within ``normal_tol_deg``.
+
+    (On this grid the baseline grasps nothing, even at 60 deg: the two opposing fingers cannot reach
+    the 4 cm sphere from the initial palm poses. The per-finger contacts are what it computes.)"""
     config = Config(grid=GridConfig(num_azimuth=4, num_polar=4))
-    config = config.replace(baseline=dataclasses.replace(config.baseline, num_directions=16, closing_steps=20))
+    config = config.replace(baseline=dataclasses.replace(config.baseline, num_directions=64, closing_steps=20))
     sweep = run_sweep("dora", "sphere", config, method="baseline", progress=False)
     assert sweep.summary["method"] == "baseline"
     assert_finite(sweep)
-    success = sweep.result.success
-    assert np.all(sweep.result.normal_error_deg[success] < config.planner.normal_tol_deg)
+    hand, result, model = sweep.hand, sweep.result, sweep.gpis
+    np.testing.assert_array_equal(result.palm_pos, sweep.grid.palm_pos.astype(result.palm_pos.dtype))
+    np.testing.assert_array_equal(result.palm_rot, sweep.grid.palm_rot.astype(result.palm_rot.dtype))
+    lower, upper, q_star = (np.asarray(a, np.float64) for a in (hand.q_lower, hand.q_upper, hand.q_star))
+    assert np.all(result.q >= lower - 1e-6) and np.all(result.q <= upper + 1e-6)
+    error = result.normal_error_deg
+    np.testing.assert_array_equal(
+        result.converged, np.all(error < config.planner.normal_tol_deg, axis=1) & result.within_limits)
+
+    frames = jax.jit(jax.vmap(lambda p, r, q: fingertip_frames(hand, p, r, q)))
+    tips, tip_normals = (np.asarray(a, np.float64) for a in frames(result.palm_pos, result.palm_rot, result.q))
+    np.testing.assert_allclose(result.attractors, tips, atol=1e-5)  # the baseline's contacts
+    np.testing.assert_allclose(result.contact_points, tips, atol=1e-5)
+    found = error < 180.0
+    np.testing.assert_array_equal(error[~found], 180.0)
+    assert found.any(axis=1).mean() >= 0.75  # contacts exist: the checks below are not vacuous
+    surface = jax.jit(jax.vmap(jax.vmap(lambda p: (gp.signed_distance(model, p), gp.surface(model, p)[1]))))
+    distance, surface_normals = (np.asarray(a, np.float64) for a in surface(jnp.asarray(tips, model.centre.dtype)))
+    assert np.all(np.abs(distance[found]) < 2e-4)  # on the GPIS zero level (bisection-refined)
+    cosine = np.clip(np.sum(tip_normals * -surface_normals, axis=-1), -1.0, 1.0)
+    np.testing.assert_allclose(error[found], np.degrees(np.arccos(cosine))[found], atol=0.05)
+
+    # each found contact lies on a closing path, and the fingertip is outside before it on that path
+    directions = closing_directions(hand.dof, config.baseline)
+    span = upper - lower
+    ts = np.linspace(0.0, 1.0, config.baseline.closing_steps)
+    value_at = jax.jit(jax.vmap(lambda p, r, q: jax.vmap(lambda x: gp.value(model, x))(fingertip_frames(hand, p, r, q)[0]),
+                                in_axes=(None, None, 0)))
+    finger_of_joint = np.asarray(hand.finger_of_joint)
+    for pose, finger in zip(*np.nonzero(found)):
+        joints = finger_of_joint == finger
+        k, t, residual = first_on_a_closing_path(np.asarray(result.q[pose], np.float64)[joints], q_star[joints],
+                                                 span[joints], lower[joints], upper[joints], directions[:, joints])
+        assert residual < 1e-3, f"pose {pose} finger {finger}: q is on no closing path"
+        earlier = ts[ts < t - 1e-3]
+        path = np.clip(q_star + earlier[:, None] * directions[k] * span, lower, upper)
+        values = np.asarray(value_at(result.palm_pos[pose], result.palm_rot[pose], jnp.asarray(path, result.q.dtype)))
+        assert np.all(values[:, finger] > 0), f"pose {pose} finger {finger}: not the first crossing"
 
 
 def test_write_sweep_files_and_refuse_overwrite(tmp_path, small_sweep):
@@ -83,7 +141,7 @@ def test_cli_sweep_writes_three_files(tmp_path, capsys):
     out = tmp_path / "cli"
     assert main(["sweep", "--hand", "dora", "--object", "sphere", "--poses", "9", "--max-steps", "60", "--quiet", "--out", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == sorted(SWEEP_FILES)
-    assert "success" in capsys.readouterr().out
+    assert "dora x sphere (attractor, 9 poses)" in capsys.readouterr().out
     assert main(["sweep", "--hand", "dora", "--object", "sphere", "--poses", "4", "--quiet", "--out", str(out)]) == 2
     assert "--force" in capsys.readouterr().err
 

@@ -45,6 +45,7 @@ import numpy as np
 import trimesh
 
 from gpis_jax.errors import MeshError, PointCloudError
+from gpis_jax.samples import as_xyz_array, format_rows
 
 try:
     import igl
@@ -100,17 +101,10 @@ def _mesh_arrays(mesh: trimesh.Trimesh, where: str) -> tuple[np.ndarray, np.ndar
 
 def _query_points(points, where: str) -> np.ndarray:
     """``points`` as a C-contiguous ``(N, 3)`` float64 array, checked finite."""
-    try:
-        p = np.asarray(points, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise PointCloudError(f"{where}: points must be a numeric (N, 3) array ({e})") from None
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise PointCloudError(f"{where}: points must have shape (N, 3); got {p.shape}")
+    p = as_xyz_array(points, "points", where)
     bad = ~np.isfinite(p).all(axis=1)
     if bad.any():
-        rows = ", ".join(str(i) for i in np.flatnonzero(bad)[:10])
-        more = f" and {int(bad.sum()) - 10} more" if bad.sum() > 10 else ""
-        raise PointCloudError(f"{where}: points contain NaN/inf in rows [{rows}]{more}")
+        raise PointCloudError(f"{where}: points contain NaN/inf in rows {format_rows(bad)}")
     return np.ascontiguousarray(p)
 
 

@@ -43,7 +43,7 @@ class SurfaceSamples(NamedTuple):
     normals: np.ndarray
 
 
-def _rows(mask: np.ndarray) -> str:
+def format_rows(mask: np.ndarray) -> str:
     """Format the indices where ``mask`` is true, listing at most ``_MAX_LISTED``."""
     idx = np.flatnonzero(mask)
     shown = ", ".join(str(i) for i in idx[:_MAX_LISTED])
@@ -51,7 +51,8 @@ def _rows(mask: np.ndarray) -> str:
     return f"[{shown}{more}]"
 
 
-def _as_array(x, name: str, where: str) -> np.ndarray:
+def as_xyz_array(x, name: str, where: str) -> np.ndarray:
+    """``x`` as a float64 ``(m, 3)`` array, or :class:`PointCloudError` naming ``name`` and ``where``."""
     try:
         arr = np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError) as e:
@@ -133,8 +134,8 @@ def validate_samples(
     Raises:
       PointCloudError: on any failed check; the message says what, where and what is valid.
     """
-    pts = _as_array(points, "points", where)
-    nrm = _as_array(normals, "normals", where)
+    pts = as_xyz_array(points, "points", where)
+    nrm = as_xyz_array(normals, "normals", where)
     if pts.shape[0] != nrm.shape[0]:
         raise PointCloudError(
             f"{where}: points and normals must have the same number of rows; "
@@ -142,15 +143,15 @@ def validate_samples(
         )
     bad = ~np.isfinite(pts).all(axis=1)
     if bad.any():
-        raise PointCloudError(f"{where}: points contain NaN/inf in rows {_rows(bad)}")
+        raise PointCloudError(f"{where}: points contain NaN/inf in rows {format_rows(bad)}")
     bad = ~np.isfinite(nrm).all(axis=1)
     if bad.any():
-        raise PointCloudError(f"{where}: normals contain NaN/inf in rows {_rows(bad)}")
+        raise PointCloudError(f"{where}: normals contain NaN/inf in rows {format_rows(bad)}")
     length = np.linalg.norm(nrm, axis=1)
     bad = length < _ZERO_NORMAL
     if bad.any():
         raise PointCloudError(
-            f"{where}: normals have zero length in rows {_rows(bad)}; every point needs an outward normal"
+            f"{where}: normals have zero length in rows {format_rows(bad)}; every point needs an outward normal"
         )
     n_normalised = int(np.count_nonzero(np.abs(length - 1.0) > 1e-6))
     nrm = nrm / length[:, None]
@@ -215,10 +216,10 @@ def estimate_normals(points, k: int = 12) -> np.ndarray:
       PointCloudError: bad shape, NaN/inf, too few points.
       ConfigError: ``k < 3``.
     """
-    pts = _as_array(points, "points", "estimate_normals")
+    pts = as_xyz_array(points, "points", "estimate_normals")
     bad = ~np.isfinite(pts).all(axis=1)
     if bad.any():
-        raise PointCloudError(f"estimate_normals: points contain NaN/inf in rows {_rows(bad)}")
+        raise PointCloudError(f"estimate_normals: points contain NaN/inf in rows {format_rows(bad)}")
     m = len(pts)
     if m < 4:
         raise PointCloudError(f"estimate_normals: {m} points given; need at least 4")
@@ -288,7 +289,7 @@ def farthest_point_subsample(points, count: int, seed: int = 0) -> np.ndarray:
     Returns:
       ``(min(count, m),)`` int64 indices into ``points``.
     """
-    pts = _as_array(points, "points", "farthest_point_subsample")
+    pts = as_xyz_array(points, "points", "farthest_point_subsample")
     m = len(pts)
     if int(count) != count or count < 1:
         raise ConfigError(f"farthest_point_subsample: count must be an integer >= 1; got {count}")

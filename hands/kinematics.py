@@ -424,26 +424,53 @@ def _finger_blocks_geometric(hand: Hand, q):
     return jnp.swapaxes(linear, 1, 2), jnp.swapaxes(angular, 1, 2), tip_pos, tip_rot
 
 
-def points_and_jacobian(hand: Hand, palm_pos, palm_rot, q, body, offset):
-    """World positions and Jacobians of points fixed on hand bodies, from one kinematics pass.
+class HandPose(NamedTuple):
+    """One forward-kinematics pass at a palm pose: data (``mjx.Data``, palm frame), palm_pos (3,) m,
+    palm_rot (3, 3) (palm to world). Query it with :func:`points_world` and :func:`points_jacobian`."""
 
-    body: (P,) static MuJoCo body ids; offset: (P, 3) metres in the body frames (e.g. the link
-    points, or the centres of the self-collision spheres). Returns ``(point_pos_world (P, 3),
-    point_jacobian (P, 3, 6 + dof))``: the world velocity of each point for ``U = [v_palm, w_palm,
-    qdot]`` (Eq. 13), i.e. blocks ``[I, -[p_palm_to_point]_x, palm_rot J_q]`` (as Eq. 50 for the tips),
-    with ``J_q`` the geometric joint Jacobian (columns of joints that do not move the body are 0).
-    """
+    data: mjx.Data
+    palm_pos: jax.Array
+    palm_rot: jax.Array
+
+
+def pose_hand(hand: Hand, palm_pos, palm_rot, q) -> HandPose:
+    """MJX kinematics at ``q`` (dof,) rad, with the palm pose, in the dtype of ``q``."""
     q = _float(q)
     data = forward(hand, q)
     dtype = data.xpos.dtype
+    return HandPose(data, jnp.asarray(palm_pos, dtype), jnp.asarray(palm_rot, dtype))
+
+
+def _points_palm(pose: HandPose, body, offset):
     body = np.asarray(body)
-    points_palm = data.xpos[body] + jnp.einsum("pij,pj->pi", data.xmat[body], jnp.asarray(offset, dtype))
-    palm_pos, palm_rot = jnp.asarray(palm_pos, dtype), jnp.asarray(palm_rot, dtype)
-    lever = points_palm @ palm_rot.T  # (P, 3): palm origin to point, world axes
-    joints_world = jnp.einsum("ij,pjk->pik", palm_rot, _point_blocks(hand, data, body, points_palm))
+    data = pose.data
+    return data.xpos[body] + jnp.einsum("pij,pj->pi", data.xmat[body], jnp.asarray(offset, data.xpos.dtype))
+
+
+def points_world(pose: HandPose, body, offset):
+    """World positions (P, 3) of points fixed on bodies: ``body`` (P,) static ids, ``offset`` (P, 3) m
+    in the body frames (may be traced)."""
+    return pose.palm_pos + _points_palm(pose, body, offset) @ pose.palm_rot.T
+
+
+def points_jacobian(hand: Hand, pose: HandPose, body, offset):
+    """Jacobians (P, 3, 6 + dof) of points fixed on bodies (as :func:`points_world`): the world
+    velocity of each point for ``U = [v_palm, w_palm, qdot]`` (Eq. 13), i.e. blocks
+    ``[I, -[p_palm_to_point]_x, palm_rot J_q]`` (as Eq. 50 for the tips), with ``J_q`` the geometric
+    joint Jacobian (columns of joints that do not move the body are 0)."""
+    points_palm = _points_palm(pose, body, offset)
+    dtype = points_palm.dtype
+    lever = points_palm @ pose.palm_rot.T  # (P, 3): palm origin to point, world axes
+    joints_world = jnp.einsum("ij,pjk->pik", pose.palm_rot, _point_blocks(hand, pose.data, body, points_palm))
     eye = jnp.broadcast_to(jnp.eye(3, dtype=dtype), lever.shape + (3,))
-    jacobian = jnp.concatenate([eye, -skew(lever), joints_world], axis=2)
-    return palm_pos + lever, jacobian
+    return jnp.concatenate([eye, -skew(lever), joints_world], axis=2)
+
+
+def points_and_jacobian(hand: Hand, palm_pos, palm_rot, q, body, offset):
+    """:func:`points_world` and :func:`points_jacobian` from one kinematics pass:
+    ``(point_pos_world (P, 3), point_jacobian (P, 3, 6 + dof))``."""
+    pose = pose_hand(hand, palm_pos, palm_rot, q)
+    return points_world(pose, body, offset), points_jacobian(hand, pose, body, offset)
 
 
 def hand_jacobian(hand: Hand, palm_pos, palm_rot, q, method: str = "autodiff"):

@@ -69,21 +69,34 @@ def first_crossing(values_at, count: int, num_samples: int, bisection_steps: int
     return jnp.any(crossing, axis=0), lo, hi, values[0]
 
 
-def init_attractor(gpis, fingertip, surface_points, config: PlannerConfig):
+def _ray_crossing(gpis, start, axis, config: PlannerConfig):
+    """``(found, point)``: the first outside-to-inside crossing of the zero level on ``start + t axis``, t in [0, 1]."""
+    found, lo, hi, _ = first_crossing(
+        lambda t: gp.value(gpis, start + t[0] * axis)[None], 1, config.ray_samples,
+        config.bisection_steps, start.dtype)
+    return found[0], start + 0.5 * (lo[0] + hi[0]) * axis
+
+
+def init_attractor(gpis, fingertip, surface_points, config: PlannerConfig, pad_normal=None):
     """Initial attractor (3,) for a fingertip at ``fingertip`` (3,), Fig. 4.
 
     ``surface_points`` (m, 3): the GPIS training surface samples in metres (the fallback set).
+    ``pad_normal`` (3,) (``[planner] attractor_init = "pad_normal"``, beyond the paper): first try the
+    ray from the fingertip along its own pad normal (length p_max), so that parallel fingers start on
+    parallel, not converging, rays and their attractors start as far apart as the fingers; where that
+    ray misses the object, the paper's ray toward the interior point is used.
     """
     axis = gpis.interior - fingertip
-    found, lo, hi, _ = first_crossing(
-        lambda t: gp.value(gpis, fingertip + t[0] * axis)[None], 1, config.ray_samples,
-        config.bisection_steps, fingertip.dtype)
-    on_ray = fingertip + 0.5 * (lo[0] + hi[0]) * axis
+    found, on_ray = _ray_crossing(gpis, fingertip, axis, config)
     # Fallback: the surface sample nearest to the ray segment.
     along = jnp.clip((surface_points - fingertip) @ axis / jnp.maximum(axis @ axis, 1e-30), 0.0, 1.0)
     distance = safe_norm(surface_points - (fingertip + along[:, None] * axis))
     nearest = surface_points[jnp.argmin(distance)]
-    return jnp.where(found[0], on_ray, nearest)
+    start = jnp.where(found, on_ray, nearest)
+    if pad_normal is None:
+        return start
+    found_pad, on_pad = _ray_crossing(gpis, fingertip, pad_normal * gpis.scale, config)
+    return jnp.where(found_pad, on_pad, start)
 
 
 def min_norm_weights(vectors, iterations: int = 64):

@@ -43,7 +43,7 @@ import numpy as np
 from gpis_jax import gpis as gp
 from gpis_jax.safe_math import safe_norm, safe_normalize
 from hands.collision import SelfCollisionSpheres
-from hands.kinematics import BodyPoints, points_and_jacobian, sample_body_points
+from hands.kinematics import BodyPoints, points_jacobian, points_world, pose_hand, sample_body_points
 
 from .config import PlannerConfig
 
@@ -67,6 +67,12 @@ class ClearanceLayout(NamedTuple):
     object_groups: np.ndarray
     on_fingertip: np.ndarray
     self_groups: np.ndarray
+    group_body: np.ndarray
+
+    @property
+    def group_bodies(self) -> tuple:
+        """The body id of each object row (static)."""
+        return tuple(int(b) for b in self.group_body)
 
 
 def clearance_layout(hand, points: BodyPoints, spheres: SelfCollisionSpheres) -> ClearanceLayout:
@@ -75,7 +81,8 @@ def clearance_layout(hand, points: BodyPoints, spheres: SelfCollisionSpheres) ->
     model = hand.mj_model
     tip_welds = {int(model.body_weldid[b]) for b in hand.tip_body_ids}
     on_fingertip = np.array([int(model.body_weldid[b]) in tip_welds for b in body], bool)
-    object_groups = np.array([body == b for b in sorted(set(points.body))], bool).reshape(-1, len(body))
+    bodies = sorted(set(points.body))
+    object_groups = np.array([body == b for b in bodies], bool).reshape(-1, len(body))
     finger = np.asarray(spheres.finger)
     pairs = spheres.pair_index
     # finger-finger groups only: the palm's box cover bulges 8-14 mm (hands.collision), so palm rows
@@ -84,7 +91,8 @@ def clearance_layout(hand, points: BodyPoints, spheres: SelfCollisionSpheres) ->
     self_groups = np.array(
         [[tuple(sorted((int(finger[a]), int(finger[b])))) == g for a, b in pairs] for g in sorted(pair_groups)],
         bool).reshape(len(pair_groups), len(pairs))
-    return ClearanceLayout(object_groups=object_groups, on_fingertip=on_fingertip, self_groups=self_groups)
+    return ClearanceLayout(object_groups=object_groups, on_fingertip=on_fingertip, self_groups=self_groups,
+                           group_body=np.asarray(bodies, int))
 
 
 def _row_weight(violation, width):
@@ -113,28 +121,31 @@ def clearance_rows(hand, points: BodyPoints, spheres: SelfCollisionSpheres, gpis
                    config: PlannerConfig) -> ClearanceRows:
     """The link-object and link-link rows (module docstring) for ONE pose; zero rows when inactive."""
     layout = clearance_layout(hand, points, spheres)
-    count = len(points.body)
-    positions, jacobians = points_and_jacobian(hand, palm_pos, palm_rot, q, points.body + spheres.body,
-                                               jnp.concatenate([jnp.asarray(points.offset), jnp.asarray(spheres.offset)]))
-    dtype = positions.dtype
+    pose = pose_hand(hand, palm_pos, palm_rot, q)
+    dtype = pose.palm_pos.dtype
     rows, targets = [], []
 
     object_violation = jnp.zeros((0,), dtype)
-    if config.collision_gain > 0 and count:
-        means = jax.vmap(lambda x: gp.mean(gpis, x))(positions[:count])  # (P, 4)
-        distance = jax.vmap(gp.first_order_distance)(means[:, 0], means[:, 1:] / gpis.scale)  # as gp.signed_distance
+    if config.collision_gain > 0 and len(points.body):
+        positions = points_world(pose, points.body, points.offset)
+        # Pick each body's worst point by the cheap value l (scaled to metres by p_max, which is
+        # what |dl/dp| is on the surface), then take the exact first-order distance and normal there.
+        values = jax.vmap(lambda x: gp.value(gpis, x))(positions) * gpis.scale
         required = jnp.where(jnp.asarray(layout.on_fingertip), config.tip_clearance, config.link_clearance)
-        pick = _least_clear(distance - required, layout.object_groups)
-        object_violation = (required - distance)[pick]
-        normal = safe_normalize(means[pick, 1:])
-        row = jnp.einsum("gi,gij->gj", normal, jacobians[pick])
+        pick = _least_clear(values - required, layout.object_groups)
+        means = jax.vmap(lambda x: gp.mean(gpis, x))(positions[pick])  # (G, 4)
+        distance = jax.vmap(gp.first_order_distance)(means[:, 0], means[:, 1:] / gpis.scale)  # as gp.signed_distance
+        object_violation = required[pick] - distance
+        normal = safe_normalize(means[:, 1:])
+        offsets = jnp.asarray(points.offset, dtype)[pick]
+        row = jnp.einsum("gi,gij->gj", normal, points_jacobian(hand, pose, layout.group_bodies, offsets))
         weight = config.clearance_weight * _row_weight(object_violation, config.link_clearance)
         rows.append(weight[:, None] * row)
         targets.append(weight * config.collision_gain * jnp.maximum(object_violation, 0.0))
 
     self_violation = jnp.zeros((0,), dtype)
     if config.self_collision_gain > 0 and layout.self_groups.shape[0]:
-        centres, jacobians = positions[count:], jacobians[count:]
+        centres = points_world(pose, spheres.body, spheres.offset)
         radius = jnp.asarray(spheres.radius, dtype)
         pairs = spheres.pair_index
         offset = centres[pairs[:, 0]] - centres[pairs[:, 1]]
@@ -144,6 +155,7 @@ def clearance_rows(hand, points: BodyPoints, spheres: SelfCollisionSpheres, gpis
         self_violation = config.self_clearance - distance[pick]
         direction = safe_normalize(offset[pick])
         chosen = jnp.asarray(pairs)[pick]  # (H, 2) sphere indices
+        jacobians = points_jacobian(hand, pose, spheres.body, spheres.offset)  # (S, 3, 6 + dof)
         relative = jacobians[chosen[:, 0]] - jacobians[chosen[:, 1]]  # (H, 3, 6 + dof)
         row = jnp.einsum("hi,hij->hj", direction, relative)
         weight = config.clearance_weight * _row_weight(self_violation, config.self_clearance)

@@ -47,6 +47,7 @@ class PlannerConfig:
     attractor_spacing: float = 1.0  # attractors of different fingers keep this many fingertip widths apart (0: off, the paper)
     k_spacing: float = 0.5  # share of a spacing violation corrected per step
     opposition_gain: float = 1.0  # attractors drift so that the contact normals oppose each other (0: off, the paper)
+    attractor_init: str = "pad_normal"  # attractor start: "centre" (the paper's ray toward the interior, Fig. 4) or "pad_normal" (first along the pad normal)
     palm_target: str = "interior"  # Eq. 23 pulls the fingertip centroid to: "centre" (the paper's cloud centre) or "interior" (the GPIS interior sample, inside even for curved objects)
     stall_steps: int = 100  # stall window: every this many steps the net motion since the last window is checked
     stall_distance: float = 1e-3  # stalled: hand and attractors moved less than this net over a window (m for positions, rad for joints)
@@ -57,6 +58,7 @@ class PlannerConfig:
         require(self.jacobian in ("geometric", "autodiff"), section, f"jacobian must be 'geometric' or 'autodiff', got {self.jacobian!r}")
         require(self.joint_limit_rule in ("paper", "one_sided"), section, f"joint_limit_rule must be 'paper' or 'one_sided', got {self.joint_limit_rule!r}")
         require(self.palm_target in ("centre", "interior"), section, f"palm_target must be 'centre' or 'interior', got {self.palm_target!r}")
+        require(self.attractor_init in ("centre", "pad_normal"), section, f"attractor_init must be 'centre' or 'pad_normal', got {self.attractor_init!r}")
         require(self.max_steps >= 1, section, "max_steps must be >= 1")
         require(self.tip_clearance <= self.link_clearance, section, "tip_clearance must be <= link_clearance")
         for name in ("alpha", "beta", "k_tan", "k_nml", "collision_gain", "link_clearance", "clearance_weight", "self_collision_gain",
@@ -174,6 +176,16 @@ def apply_overrides(config: Config, *, poses: int | None = None, max_steps: int 
     if samples is not None:
         config = _replace_section(config, "gpis", num_samples=samples)
     return config
+
+
+PAPER_METHOD = dict(collision_gain=0.0, self_collision_gain=0.0, attractor_spacing=0.0, opposition_gain=0.0,
+                    attractor_init="centre", palm_target="centre")
+"""The ``[planner]`` switches that turn the improvements off: the paper's method (``configs/paper.toml``)."""
+
+
+def paper_method(config: Config) -> Config:
+    """``config`` with the paper's unmodified planning method (every beyond-the-paper term off)."""
+    return _replace_section(config, "planner", **PAPER_METHOD)
 
 
 def load_config(path: str | Path | None = None) -> Config:

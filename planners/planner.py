@@ -105,8 +105,10 @@ def fingertip_width(spheres: SelfCollisionSpheres, hand):
 
 def init_state(problem: Problem, palm_pos, palm_rot, q, config: PlannerConfig) -> PlannerState:
     """The state before the first step: attractors placed by the ray rule (Fig. 4)."""
-    tip_pos, _ = fingertip_frames(problem.hand, palm_pos, palm_rot, q)
-    attractors = jax.vmap(lambda tip: att.init_attractor(problem.gpis, tip, problem.surface_points, config))(tip_pos)
+    tip_pos, tip_normal = fingertip_frames(problem.hand, palm_pos, palm_rot, q)
+    pad = tip_normal if config.attractor_init == "pad_normal" else None
+    attractors = jax.vmap(lambda tip, n: att.init_attractor(problem.gpis, tip, problem.surface_points, config, n))(
+        tip_pos, pad)
     n = tip_pos.shape[0]
     dtype = tip_pos.dtype
     return PlannerState(

@@ -17,7 +17,7 @@ from typing import NamedTuple
 from gpis_jax import files
 from gpis_jax.errors import ConfigError
 
-from .config import Config, apply_overrides, load_config
+from .config import Config, apply_overrides, load_config, paper_method
 from .sweep import SWEEP_FILES, Sweep, run_sweep, write_sweep
 
 PAPER_OBJECTS = ("teacan", "mustard_bottle", "banana")
@@ -34,6 +34,7 @@ TABLE_FILES = ("tables.md", "tables.json")
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 ROW_NAMES = {"dora": "Dora-like (3 fingers, 8 DoF)", "allegro": "Allegro (16 DoF)", "baseline": "Baseline",
              "attractor": "Proposed"}
+VARIANTS = ("paper", "improved")  # the paper's method (configs/paper.toml) and ours (the defaults)
 
 
 class Tables(NamedTuple):
@@ -64,8 +65,8 @@ def table_configs(config_path=None, *, poses: int | None = None, max_steps: int 
     return configs
 
 
-def run_name(hand: str, obj: str, method: str) -> str:
-    return f"{hand}_{Path(obj).stem}_{method}"
+def run_name(hand: str, obj: str, method: str, variant: str = "improved") -> str:
+    return f"{hand}_{Path(obj).stem}_{method}" + ("" if method == "baseline" else f"_{variant}")
 
 
 def _row(ours: dict, paper: dict | None, fmt) -> list[str]:
@@ -113,48 +114,69 @@ def compute_tables(objects=PAPER_OBJECTS, configs: dict | None = None, *, progre
     cache: dict = {}
     runs: dict[str, Sweep] = {}
 
-    def get(hand, obj, method, config: Config) -> Sweep:
-        key = (hand, obj, method, json.dumps(config.to_dict(), sort_keys=True))
+    def get(hand, obj, method, config: Config, variant: str = "improved") -> Sweep:
+        if variant == "paper":
+            config = paper_method(config)
+        variant = "-" if method == "baseline" else variant
+        key = (hand, obj, method, variant, json.dumps(config.to_dict(), sort_keys=True))
         if key not in cache:
             cache[key] = run_sweep(hand, obj, config, method=method, progress=progress)
-            name = run_name(hand, obj, method)  # the first run of a name is Table I's / II's
+            name = run_name(hand, obj, method, variant)  # the first run of a name is Table I's / II's
             runs[name if name not in runs else f"{name}_{len(runs)}"] = cache[key]
         return cache[key]
 
-    table1 = {hand: {label: get(hand, obj, "attractor", configs["table1"]) for obj, label in zip(objects, labels)}
-              for hand in ("dora", "allegro")}
-    table2 = {method: {label: get("dora", obj, method, configs["table2"]) for obj, label in zip(objects, labels)}
-              for method in ("baseline", "attractor")}
-    table3 = {method: {label: get("dora", obj, method, configs["table3"]) for obj, label in zip(objects, labels)}
-              for method in ("baseline", "attractor")}
+    def table(rows_of):
+        return {row: {label: get(*args) for label, args in cells.items()} for row, cells in rows_of.items()}
+
+    def planner_rows(hands, config):
+        return {f"{hand}|{variant}": {label: (hand, obj, "attractor", config, variant) for obj, label in zip(objects, labels)}
+                for hand in hands for variant in VARIANTS}
+
+    table1 = table(planner_rows(("dora", "allegro"), configs["table1"]))
+    comparison = {"baseline": {label: ("dora", obj, "baseline", configs["table2"]) for obj, label in zip(objects, labels)}}
+    table2 = table({**comparison, **planner_rows(("dora",), configs["table2"])})
+    comparison3 = {"baseline": {label: ("dora", obj, "baseline", configs["table3"]) for obj, label in zip(objects, labels)}}
+    table3 = table({**comparison3, **planner_rows(("dora",), configs["table3"])})
 
     def rates(table, key):
         return {row: {label: sweep.summary[key] for label, sweep in cells.items()} for row, cells in table.items()}
 
+    def row_name(row):
+        hand, _, variant = row.partition("|")
+        if not variant:
+            return ROW_NAMES[hand]
+        return f"{ROW_NAMES[hand]}, {'paper' + chr(39) + 's method' if variant == 'paper' else 'improved'}"
+
+    def paper_value(table_name, row):
+        hand, _, variant = row.partition("|")
+        reference = PAPER[table_name].get(hand if table_name == "table1" else ("baseline" if hand == "baseline" else "attractor"))
+        return reference if variant in ("", "paper") else None
+
     md = ["# Reproduction of the paper's Tables I-III", "",
-          "Ours beside the paper's (difference in brackets). Objects are our stand-ins unless paths were given.", ""]
+          "Ours beside the paper's (difference in brackets; the paper's numbers stand beside our runs of its method).",
+          "Objects are our stand-ins unless paths were given. Levels: see planners/result.py.", ""]
     t1 = rates(table1, "converged_rate")
     md.append(_markdown_table("Table I: planning success rate (converged, the paper's measure)", labels,
-                              [(ROW_NAMES[h], t1[h], PAPER["table1"].get(h)) for h in t1], _percent))
+                              [(row_name(r), t1[r], paper_value("table1", r)) for r in t1], _percent))
     t1c = rates(table1, "feasible_rate")
     md.append(_markdown_table("Table I (ours): feasible rate (on the surface, collision-free, self-collision-free, "
-                              "force closure)", labels, [(ROW_NAMES[h], t1c[h], None) for h in t1c], _percent))
+                              "force closure)", labels, [(row_name(r), t1c[r], None) for r in t1c], _percent))
     t2 = rates(table2, "feasible_rate")
-    md.append(_markdown_table("Table II: feasible rate, baseline vs proposed (3-finger hand, same grasp-level test)", labels,
-                              [(ROW_NAMES[m], t2[m], PAPER["table2"].get(m)) for m in t2], _percent))
+    md.append(_markdown_table("Table II: feasible rate, baseline vs proposed (3-finger hand, the same grasp-level test)",
+                              labels, [(row_name(r), t2[r], paper_value("table2", r)) for r in t2], _percent))
     t2c = rates(table2, "converged_rate")
     md.append(_markdown_table("Table II (ours): under the old test (every fingertip normal within normal_tol_deg)", labels,
-                              [(ROW_NAMES[m], t2c[m], None) for m in t2c], _percent))
+                              [(row_name(r), t2c[r], None) for r in t2c], _percent))
     t3 = rates(table3, "quality_mean_feasible")
     md.append(_markdown_table("Table III: average quality of feasible grasps (Ferrari-Canny, CoF "
                               f"{configs['table3'].quality.friction})", labels,
-                              [(ROW_NAMES[m], t3[m], PAPER["table3"].get(m)) for m in t3], _quality))
+                              [(row_name(r), t3[r], paper_value("table3", r)) for r in t3], _quality))
     md.append("### Per run\n\n| hand | object | method | converged | feasible | mean quality (feasible) | median steps (converged) | us/pose-step | planning s | compile s |\n|---|---|---|---|---|---|---|---|---|---|")
     per_run = []
-    for (hand, obj, method, _), sweep in cache.items():
+    for (hand, obj, method, variant, _), sweep in cache.items():
         facts = run_facts(sweep.summary)
-        per_run.append({"hand": hand, "object": obj, "method": method, **facts})
-        md.append(f"| {hand} | {Path(obj).stem} | {method} | {_percent(facts['converged_rate'])} | {_percent(facts['feasible_rate'])} "
+        per_run.append({"hand": hand, "object": obj, "method": method, "variant": variant, **facts})
+        md.append(f"| {hand} | {Path(obj).stem} | {method if method == 'baseline' else f'{method} ({variant})'} | {_percent(facts['converged_rate'])} | {_percent(facts['feasible_rate'])} "
                   f"| {facts['quality_mean_feasible']:.4f} | {facts['median_steps_converged']} | {facts['us_per_pose_step']:.1f} "
                   f"| {facts['wall_s_plan']:.1f} | {facts['compile_s']:.1f} |")
     md.append(f"\nDevice: {per_run[0]['device'] if per_run else '?'}\n")

@@ -182,3 +182,9 @@ def test_palm_inside_the_object_is_never_feasible(sphere_problem):
         # either the hand left the object, or the pose is not counted feasible
         assert (result.penetration[k] < config.evaluation.penetration_tol) or not result.feasible[k]
     assert not np.any(result.feasible & (result.penetration >= config.evaluation.penetration_tol))
+
+
+def test_paper_toml_is_the_paper_method():
+    from planners.config import paper_method
+
+    assert PAPER == paper_method(Config())

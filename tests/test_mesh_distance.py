@@ -253,8 +253,8 @@ def test_empty_query_gives_empty_result():
     [
         (np.array([[0.0, 0.0, np.nan], [0.0, 0.0, 0.0]]), r"NaN/inf in rows \[0\]"),
         (np.array([[0.0, 0.0, 0.0], [np.inf, 0.0, 0.0]]), r"NaN/inf in rows \[1\]"),
-        (np.zeros((4, 2)), r"shape \(N, 3\); got \(4, 2\)"),
-        (np.zeros(3), r"shape \(N, 3\); got \(3,\)"),
+        (np.zeros((4, 2)), r"shape \(m, 3\); got \(4, 2\)"),
+        (np.zeros(3), r"shape \(m, 3\); got \(3,\)"),
         ([["a", "b", "c"]], "numeric"),
     ],
 )

@@ -27,8 +27,8 @@ from b to a, asked to equal ``gain * (self_clearance - d_ab)`` or 0, weighted li
 
 Why stacked rows (a weighted least-squares task) rather than a null-space task or a QP: a null-space
 task could not stop the fingertip task from pushing a link into the object, which is exactly the
-failure being fixed; inactive rows are zero rows, which the damped inverse ignores exactly, so a
-pose that never comes near a collision moves exactly as in the paper; and the least-squares
+failure being fixed; inactive rows are zero rows, which the damped inverse ignores (up to rounding), so a
+pose that never comes near a collision moves as in the paper; and the least-squares
 compromise between reaching and clearing needs no iterative solver inside the vmapped loop.
 """
 

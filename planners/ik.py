@@ -73,7 +73,7 @@ def ik_velocity(hand_jacobian, deviation, tip_pos, tip_normal, target_normal, q,
     joints at their limits set to zero; ``J^+`` is the damped least-squares inverse. ``extra_rows``
     (R, 6 + dof) and ``extra_target`` (R,) stack further rows under ``J`` and their per-step targets
     under ``alpha dO`` (the clearance tasks of :mod:`planners.clearance`); all-zero rows change
-    nothing, so without active rows the update is exactly the paper's. With
+    nothing (up to float rounding), so without active rows the update is the paper's. With
     ``joint_limit_rule = "paper"`` every joint within ``joint_limit_margin`` of a limit loses its
     column; with ``"one_sided"`` only those the unconstrained step would push further out do (a
     second solve), so a joint may leave its limit through the primary task too. The palm

@@ -92,7 +92,9 @@ def test_link_inside_sphere_is_pushed_out(sphere_problem):
 
 def test_inactive_clearance_rows_leave_the_paper_step_unchanged(sphere_problem):
     problem, fitted = sphere_problem
-    grid = palm_grid(problem.hand, fitted.samples.points, np.asarray(fitted.model.centre), GridConfig(4, 4))
+    # 3 cm farther than the grid's rule, which puts the foremost fingertip on the object's bounding plane
+    grid = palm_grid(problem.hand, fitted.samples.points, np.asarray(fitted.model.centre),
+                     GridConfig(4, 4, standoff_margin=0.03))
     paper = dataclasses.replace(PAPER.planner)
     clearance_only = dataclasses.replace(paper, collision_gain=0.5, self_collision_gain=0.5)
     state = _state_at(problem, grid.palm_pos[5], grid.palm_rot[5])
@@ -102,7 +104,7 @@ def test_inactive_clearance_rows_leave_the_paper_step_unchanged(sphere_problem):
     a = plan_step(state, problem, paper)[0]
     b = plan_step(state, problem, clearance_only)[0]
     for x, y in zip(a, b):
-        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-9, atol=1e-12)  # float64 rounding only
 
 
 def test_min_norm_weights_find_the_nearest_hull_point():

@@ -416,12 +416,10 @@ def _finger_blocks_geometric(hand: Hand, q):
     data = forward(hand, q)
     sites = np.asarray(hand.tip_site_ids)
     tip_pos, tip_rot = data.site_xpos[sites], data.site_xmat[sites]
-    joints = np.asarray(hand.joint_ids)
-    # MJX stacks jointless bodies' (empty) anchors in the default float dtype: cast back
-    axis, anchor = data.xaxis[joints].astype(tip_pos.dtype), data.xanchor[joints].astype(tip_pos.dtype)
-    linear = jnp.cross(axis[None], tip_pos[:, None, :] - anchor[None])  # (n, dof, 3)
-    angular = jnp.broadcast_to(axis[None], linear.shape)
-    return jnp.swapaxes(linear, 1, 2), jnp.swapaxes(angular, 1, 2), tip_pos, tip_rot
+    linear = _point_blocks(hand, data, hand.tip_body_ids, tip_pos)  # (n, 3, dof)
+    axis = data.xaxis[np.asarray(hand.joint_ids)].astype(tip_pos.dtype)
+    angular = jnp.broadcast_to(axis.T[None], linear.shape)
+    return linear, angular, tip_pos, tip_rot
 
 
 class HandPose(NamedTuple):

@@ -211,6 +211,12 @@ def _link_points(model: mujoco.MjModel, spacing: float, max_per_geom: int):
     return np.concatenate(offsets), np.concatenate(bodies)
 
 
+def fingertip_mask(model: mujoco.MjModel, tip_body_ids, bodies) -> np.ndarray:
+    """(len(bodies),) bool: True for bodies welded to a fingertip site's body (the distal links)."""
+    tip_welds = {int(model.body_weldid[b]) for b in tip_body_ids}
+    return np.array([int(model.body_weldid[b]) in tip_welds for b in bodies], bool)
+
+
 class BodyPoints(NamedTuple):
     """Points fixed on hand bodies: offset (P, 3) metres in the body frames (data); body (P,) MuJoCo
     body ids (static: a tuple, so it is pytree metadata)."""
@@ -230,8 +236,7 @@ def sample_body_points(hand: "Hand", spacing: float, max_per_geom: int, *, finge
     model = hand.mj_model
     offsets, bodies = _link_points(model, spacing, max_per_geom)
     if not fingertips:
-        tip_welds = {int(model.body_weldid[b]) for b in hand.tip_body_ids}
-        keep = np.array([int(model.body_weldid[b]) not in tip_welds for b in bodies], bool)
+        keep = ~fingertip_mask(model, hand.tip_body_ids, bodies)
         offsets, bodies = offsets[keep], bodies[keep]
     return BodyPoints(offset=np.asarray(offsets, float), body=tuple(int(b) for b in bodies))
 
@@ -280,8 +285,7 @@ def _load_hand_cached(spec_path: str, stamps, link_point_spacing, max_points_per
     tip_bodies = tuple(int(model.site_bodyid[s]) for s in site_ids)
 
     offsets, point_body = _link_points(model, link_point_spacing, max_points_per_geom)
-    tip_welds = {int(model.body_weldid[b]) for b in tip_bodies}
-    is_tip = tuple(bool(int(model.body_weldid[b]) in tip_welds) for b in point_body)
+    is_tip = tuple(bool(t) for t in fingertip_mask(model, tip_bodies, point_body))
     body_finger = np.full(model.nbody, -1)
     for i, finger in enumerate(spec.fingers):
         first = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, finger.joints[0])

@@ -43,7 +43,7 @@ import numpy as np
 from gpis_jax import gpis as gp
 from gpis_jax.safe_math import safe_norm, safe_normalize
 from hands.collision import SelfCollisionSpheres
-from hands.kinematics import BodyPoints, points_jacobian, points_world, pose_hand, sample_body_points
+from hands.kinematics import BodyPoints, fingertip_mask, points_jacobian, points_world, pose_hand, sample_body_points
 
 from .config import PlannerConfig
 
@@ -78,9 +78,7 @@ class ClearanceLayout(NamedTuple):
 def clearance_layout(hand, points: BodyPoints, spheres: SelfCollisionSpheres) -> ClearanceLayout:
     """Which points form each link-object row and which sphere pairs each link-link row (host side)."""
     body = np.asarray(points.body)
-    model = hand.mj_model
-    tip_welds = {int(model.body_weldid[b]) for b in hand.tip_body_ids}
-    on_fingertip = np.array([int(model.body_weldid[b]) in tip_welds for b in body], bool)
+    on_fingertip = fingertip_mask(hand.mj_model, hand.tip_body_ids, body)
     bodies = sorted(set(points.body))
     object_groups = np.array([body == b for b in bodies], bool).reshape(-1, len(body))
     finger = np.asarray(spheres.finger)

@@ -36,7 +36,7 @@ from gpis_jax import gpis as gp
 from gpis_jax.precision import cast_floating, full_precision
 from gpis_jax.safe_math import angle_between, safe_norm
 from hands.collision import SelfCollisionSpheres, build_self_collision
-from hands.kinematics import BodyPoints, fingertip_frames, fingertip_frames_and_jacobian
+from hands.kinematics import BodyPoints, fingertip_frames, fingertip_mask, fingertip_frames_and_jacobian
 from hands.se3 import integrate_palm_pose, orthonormalize
 
 from . import attractors as att
@@ -97,9 +97,7 @@ def make_problem(hand, gpis: gp.GPIS, surface_points, dtype=jnp.float32) -> Prob
 
 def fingertip_width(spheres: SelfCollisionSpheres, hand):
     """The widest fingertip (m): twice the largest sphere radius on a fingertip (distal) body."""
-    model = hand.mj_model
-    tip_welds = {int(model.body_weldid[b]) for b in hand.tip_body_ids}
-    on_tip = np.array([int(model.body_weldid[b]) in tip_welds for b in spheres.body], bool)
+    on_tip = fingertip_mask(hand.mj_model, hand.tip_body_ids, spheres.body)
     return 2.0 * jnp.max(jnp.where(on_tip, jnp.asarray(spheres.radius), 0.0))
 
 

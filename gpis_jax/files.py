@@ -29,10 +29,19 @@ def check_writable(out_dir: str | Path, names, force: bool) -> Path:
     return out
 
 
+def _file_mode() -> int:
+    """The mode a plain ``open(path, "w")`` would give a new file: 0o666 minus the process umask
+    (``mkstemp`` alone makes 0600 files that other users and tools on a shared machine cannot read)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def _atomic_bytes(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(handle, _file_mode())
         with os.fdopen(handle, "wb") as file:
             file.write(data)
         os.replace(temp, path)

@@ -1,8 +1,10 @@
 """Pictures of a hand (PNG): MuJoCo offscreen rendering, or a matplotlib 3-D drawing as fallback.
 
-MuJoCo picks its OpenGL platform when ``mujoco`` is first imported: for headless offscreen rendering
-set ``MUJOCO_GL=egl`` in the environment before that (this module sets it by default when it is
-imported first). Without a usable GL context :func:`render_hand` falls back to matplotlib, which
+MuJoCo picks its OpenGL platform when ``mujoco`` is first imported; nothing here sets it at import
+(a missing back end would break ``import mujoco`` for planning too). Commands that render call
+:func:`hands.gl_backend.choose_gl_backend` first, which tries EGL, then OSMesa; in Python, set
+``MUJOCO_GL`` yourself before importing mujoco, or call that function first. Without a usable GL
+context :func:`render_hand` falls back to matplotlib (and says so once on stderr), which
 draws capsules and cylinders as thick segments, boxes as wireframes, spheres and meshes as dots,
 fingertip sites as red dots and their contact normals as arrows.
 
@@ -13,12 +15,11 @@ from __future__ import annotations
 
 import copy
 import os
+import sys
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+import mujoco
+import numpy as np
 
 BACKENDS = ("auto", "mujoco", "matplotlib")
 _NORMAL_LENGTH = 0.03  # m, drawn length of fingertip normals
@@ -119,6 +120,17 @@ def _render_mujoco(hand, model, data, tips, normals, extra, out_path, width, hei
     import matplotlib.image
 
     matplotlib.image.imsave(out_path, pixels)
+
+
+_FALLBACK_SAID = []
+
+
+def _say_fallback(error):
+    """One line on stderr, once per process, when MuJoCo cannot render and matplotlib draws instead."""
+    if not _FALLBACK_SAID:
+        _FALLBACK_SAID.append(True)
+        print(f"note: MuJoCo offscreen rendering unavailable (MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r}: "
+              f"{type(error).__name__}); drawing with matplotlib", file=sys.stderr)
 
 
 def _box_edges(centre, rot, half):
@@ -228,8 +240,9 @@ def render_hand(hand, out_path, q=None, palm_pos=None, palm_rot=None, extra_geom
         try:
             _render_mujoco(hand, model, data, tips, normals, extra, out_path, width, height)
             return "mujoco"
-        except Exception:  # no GL context (e.g. EGL missing): fall back
+        except Exception as error:  # no GL context (e.g. EGL missing): fall back
             if backend == "mujoco":
                 raise
+            _say_fallback(error)
     _render_matplotlib(hand, model, data, tips, normals, extra, out_path, width, height, title)
     return "matplotlib"

@@ -8,12 +8,8 @@ status 2 and a one-line ``error: ...`` message, and nothing partial is written.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import warnings
-
-# Headless rendering (``hands show``): MuJoCo reads this when first imported; falls back to matplotlib.
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def _add_common(parser):
@@ -67,6 +63,10 @@ def cmd_gpis(args) -> int:
 
 
 def cmd_hands(args) -> int:
+    if args.action == "show":  # before anything imports mujoco (hands.gl_backend)
+        from hands.gl_backend import choose_gl_backend
+
+        choose_gl_backend()
     from hands.kinematics import describe_hand, load_hand
     from hands.spec import builtin_hands
 
@@ -152,6 +152,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from hands.gl_backend import guard_user_setting
+
+    guard_user_setting()  # before anything imports mujoco
     from gpis_jax.errors import GraspInputError
 
     args = build_parser().parse_args(argv)

@@ -188,6 +188,22 @@ def paper_method(config: Config) -> Config:
     return _replace_section(config, "planner", **PAPER_METHOD)
 
 
+def shipped_config(name: str) -> Path:
+    """Path of a shipped config (``configs/NAME.toml`` in a checkout; installed as the data package
+    ``planners.configs``). A missing one is a :class:`ConfigError` naming the ones that exist."""
+    import importlib.resources
+
+    try:
+        folder = Path(str(importlib.resources.files("planners.configs")))
+    except ModuleNotFoundError:  # not installed as a package: a plain checkout on sys.path
+        folder = Path(__file__).resolve().parents[1] / "configs"
+    path = folder / f"{name}.toml"
+    if not path.is_file():
+        found = ", ".join(sorted(p.stem for p in folder.glob("*.toml"))) or "none"
+        raise ConfigError(f"shipped config {name!r} not found in {folder} (broken install?); shipped: {found}")
+    return path
+
+
 def load_config(path: str | Path | None = None) -> Config:
     """The defaults, updated from the TOML file at ``path`` (if given)."""
     if path is None:

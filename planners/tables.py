@@ -17,7 +17,7 @@ from typing import NamedTuple
 from gpis_jax import files
 from gpis_jax.errors import ConfigError
 
-from .config import Config, apply_overrides, load_config, paper_method
+from .config import Config, apply_overrides, load_config, paper_method, shipped_config
 from .sweep import SWEEP_FILES, Sweep, run_sweep, write_sweep
 
 PAPER_OBJECTS = ("teacan", "mustard_bottle", "banana")
@@ -31,7 +31,6 @@ PAPER = {
 }
 TABLE_NAMES = ("table1", "table2", "table3")
 TABLE_FILES = ("tables.md", "tables.json")
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 ROW_NAMES = {"dora": "Dora-like (3 fingers, 8 DoF)", "allegro": "Allegro (16 DoF)", "baseline": "Baseline",
              "attractor": "Proposed"}
 VARIANTS = ("paper", "improved")  # the paper's method (configs/paper.toml) and ours (the defaults)
@@ -56,11 +55,7 @@ def table_configs(config_path=None, *, poses: int | None = None, max_steps: int 
         if config_path is not None:
             config = load_config(config_path)
         else:
-            path = CONFIG_DIR / f"{name}.toml"
-            if not path.is_file():
-                raise ConfigError(f"the shipped table config {path} is missing (broken install?); "
-                                  "pass --config FILE to use your own")
-            config = load_config(path)
+            config = load_config(shipped_config(name))  # a missing one is a ConfigError
         configs[name] = apply_overrides(config, poses=poses, max_steps=max_steps)
     return configs
 

@@ -52,3 +52,19 @@ def test_wrong_types_and_ranges_are_errors():
     partial = config_from_dict({"planner": {"alpha": 1}})
     assert partial.planner.alpha == 1.0 and partial.grid == Config().grid
     assert tomllib.loads((CONFIGS / "default.toml").read_text())["planner"]["max_steps"] == Config().planner.max_steps
+
+
+def test_shipped_configs_are_package_data_and_a_missing_one_is_an_error():
+    # configs/ installs as the data package planners.configs (pyproject package-dir), so the tables
+    # find their configs in a non-editable install too; a missing one is a named error, never defaults.
+    import importlib.resources
+
+    from gpis_jax.errors import ConfigError
+    from planners.config import shipped_config
+
+    folder = Path(str(importlib.resources.files("planners.configs")))
+    assert sorted(p.name for p in folder.glob("*.toml")) == sorted(p.name for p in CONFIGS.glob("*.toml"))
+    for name in ("default", "paper", "table1", "table2", "table3"):
+        assert shipped_config(name).read_text() == (CONFIGS / f"{name}.toml").read_text()
+    with pytest.raises(ConfigError, match="table9.*shipped: default, paper, table1"):
+        shipped_config("table9")

@@ -13,15 +13,14 @@ from gpis_jax.pipeline import fit_object
 from hands.kinematics import load_hand, points_and_jacobian
 from planners import attractors as att
 from planners.clearance import clearance_points, clearance_rows
-from planners.config import Config, GridConfig, PlannerConfig, apply_overrides, load_config
+from planners.config import Config, GridConfig, PlannerConfig, apply_overrides, load_config, shipped_config
 from planners.grid import palm_grid
 from planners.planner import initial_states, make_problem, plan_step
 from planners.quality import epsilon_batch
 from planners.result import LEVELS, summarize
 from planners.sweep import run_sweep
-from planners.tables import CONFIG_DIR
 
-PAPER = load_config(CONFIG_DIR / "paper.toml")
+PAPER = load_config(shipped_config("paper"))
 
 
 @pytest.fixture(scope="module")

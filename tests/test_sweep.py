@@ -3,6 +3,8 @@ CLI writes its files, refuses to overwrite, and fails cleanly on bad input."""
 
 import dataclasses
 import json
+import os
+import stat
 
 import jax
 import jax.numpy as jnp
@@ -130,6 +132,13 @@ def test_write_sweep_files_and_refuse_overwrite(tmp_path, small_sweep):
     assert summary["poses"] == 9 and summary["config"]["planner"]["max_steps"] == 60
     arrays = np.load(tmp_path / "out" / "grasps.npz")
     assert arrays["q"].shape == (9, 8) and arrays["contact_points"].shape == (9, 3, 3)
+    umask = os.umask(0o022)  # the files respect the umask (readable by others at 022), not mkstemp's 0600
+    try:
+        write_sweep(sweep, tmp_path / "modes")
+    finally:
+        os.umask(umask)
+    for path in (tmp_path / "modes").iterdir():
+        assert stat.S_IMODE(path.stat().st_mode) == 0o644, path
     from gpis_jax.errors import ResultExistsError
 
     with pytest.raises(ResultExistsError, match="--force"):

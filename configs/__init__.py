@@ -1,0 +1,1 @@
+"""The shipped configurations (TOML data, installed as ``planners.configs``): see README."""

@@ -28,3 +28,13 @@ class ConfigError(GraspInputError):
 
 class ResultExistsError(GraspInputError):
     """An output file already exists and overwriting was not requested (``--force``)."""
+
+
+class ValidationError(GraspInputError):
+    """Physics validation cannot run: a sweep directory that is missing files or does not match its
+    hand/object, or grasp arrays of the wrong shape (``gpis-grasp validate``, ``render``)."""
+
+
+class OptionError(GraspInputError):
+    """An argument outside its valid set: an unknown method, back end or geometry type, or an array of
+    the wrong shape for the hand or object it is used with (the message lists what is valid)."""

@@ -1,12 +1,20 @@
-"""How well a fitted GPIS reproduces its object: held-out errors, zero level set, a Fig. 2 picture.
+"""How well a fitted GPIS reproduces its object: held-out errors, the fidelity guard, zero level set, a Fig. 2 picture.
 
 Errors are measured at held-out surface samples of the true object (not the training points):
 ``|l|`` (dimensionless GP value; 0 on a perfect fit), its first-order distance equivalent
 ``|l| / |dl/dp|`` in millimetres of world units, and the angle between the GPIS normal and the
-true outward normal in degrees.
+true outward normal in degrees. :func:`fidelity_guard` measures them at ``[gpis] fidelity_points``
+held-out samples (the ``gpis`` command and every sweep) and warns when the means exceed
+``fidelity_normal_deg`` or ``fidelity_distance_m``, suggesting more GPIS points (``--samples N``).
+For a point cloud the held-out samples are a random subset of the cloud, training points possibly
+among them, so the errors of a cloud's fit are optimistic.
 """
 
 from __future__ import annotations
+
+import functools
+import math
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -15,15 +23,23 @@ import trimesh
 
 from . import gpis as gp
 from .errors import PointCloudError
+from .objects import dense_samples
 from .precision import full_precision
 from .safe_math import angle_between
 from .samples import SurfaceSamples
 
 
+@functools.lru_cache(maxsize=None)
+def _vmapped(function):
+    """``function(model, *point_arrays)`` jitted and vmapped over the arrays (compiled once per shape)."""
+    return jax.jit(jax.vmap(lambda model, arrays: function(model, *arrays), in_axes=(None, 0)))
+
+
 @full_precision
-def _batched(function, *arrays, chunk=4096):
-    evaluate = jax.jit(jax.vmap(function))
-    outputs = [jax.tree_util.tree_map(np.asarray, evaluate(*(jnp.asarray(a[i:i + chunk]) for a in arrays)))
+def _batched(function, model, *arrays, chunk=4096):
+    """``function(model, *rows)`` for every row of ``arrays``, in chunks; host numpy outputs."""
+    evaluate = _vmapped(function)
+    outputs = [jax.tree_util.tree_map(np.asarray, evaluate(model, tuple(jnp.asarray(a[i:i + chunk]) for a in arrays)))
                for i in range(0, len(arrays[0]), chunk)]
     return jax.tree_util.tree_map(lambda *parts: np.concatenate(parts), *outputs)
 
@@ -39,7 +55,7 @@ def fidelity(model: gp.GPIS, held_out: SurfaceSamples) -> dict:
     """Error statistics of ``model`` at held-out surface samples (world units: metres -> mm)."""
     points = np.asarray(held_out.points, dtype=np.asarray(model.centre).dtype)
     normals = np.asarray(held_out.normals, dtype=points.dtype)
-    errors = _batched(lambda p, n: _point_errors(model, p, n), points, normals)
+    errors = _batched(_point_errors, model, points, normals)
     value, distance_mm, angle = np.abs(errors[0]), 1e3 * np.abs(errors[1]), np.degrees(errors[2])
     return {
         "held_out_points": int(len(points)),
@@ -47,6 +63,51 @@ def fidelity(model: gp.GPIS, held_out: SurfaceSamples) -> dict:
         "distance_mm_mean": float(distance_mm.mean()), "distance_mm_max": float(distance_mm.max()),
         "normal_error_deg_mean": float(angle.mean()), "normal_error_deg_max": float(angle.max()),
     }
+
+
+def suggested_samples(num_samples: int) -> int:
+    """The ``--samples`` the fidelity guard suggests after a poor fit with ``num_samples``: 2.5 times
+    as many, rounded up to a multiple of 10 (60 -> 150)."""
+    return int(math.ceil(2.5 * num_samples / 10.0) * 10)
+
+
+def fidelity_guard(model: gp.GPIS, source, config: gp.GPISConfig = gp.GPISConfig(), *, warn: bool = True) -> dict:
+    """Measure ``model`` at ``config.fidelity_points`` held-out surface samples of ``source`` and judge it.
+
+    Args:
+      model: the fitted GPIS (metres).
+      source: the :class:`~gpis_jax.objects.ObjectSource` it was fitted to (the truth).
+      config: its ``[gpis]`` config: ``num_samples`` (for the advice), ``fidelity_points``,
+        ``fidelity_normal_deg`` (deg) and ``fidelity_distance_m`` (m).
+      warn: issue a ``UserWarning`` when a mean exceeds its threshold.
+
+    Returns:
+      The :func:`fidelity` statistics plus ``loader_path`` (how the object's outward side was found),
+      ``thresholds`` (``normal_error_deg_mean``, ``distance_mm_mean``), ``within_thresholds``
+      (bool), ``suggested_samples`` (an int when not within, else None) and ``warning`` (the
+      message, or None): the ``gpis_fidelity`` block of ``results.json``.
+    """
+    stats = fidelity(model, dense_samples(source, count=config.fidelity_points))
+    limit_mm = 1e3 * config.fidelity_distance_m
+    normal_bad = stats["normal_error_deg_mean"] > config.fidelity_normal_deg
+    distance_bad = stats["distance_mm_mean"] > limit_mm
+    within = not (normal_bad or distance_bad)
+    message = None
+    if not within:
+        excess = [f"mean normal error {stats['normal_error_deg_mean']:.1f} deg > {config.fidelity_normal_deg:g} deg"] if normal_bad else []
+        excess += [f"mean distance {stats['distance_mm_mean']:.2f} mm > {limit_mm:g} mm"] if distance_bad else []
+        message = (f"GPIS of '{source.name}' fits its object poorly at {stats['held_out_points']} held-out surface "
+                   f"samples: {', '.join(excess)} (loader path: {source.loader_path}); grasps planned on it may miss "
+                   f"the real surface. Fit more GPIS points: --samples {suggested_samples(config.num_samples)} "
+                   f"(now {config.num_samples}; [gpis] num_samples)"
+                   + ("; for thin walls also sample both sides: [gpis] sample_normal_weight = 0.1"
+                      if config.sample_normal_weight == 0 else ""))
+        if warn:
+            warnings.warn(message, stacklevel=2)
+    return {**stats, "loader_path": source.loader_path,
+            "thresholds": {"normal_error_deg_mean": config.fidelity_normal_deg, "distance_mm_mean": limit_mm},
+            "within_thresholds": within, "suggested_samples": None if within else suggested_samples(config.num_samples),
+            "warning": message}
 
 
 def zero_level_mesh(model: gp.GPIS, resolution: int = 64, padding: float = 0.15) -> trimesh.Trimesh:
@@ -58,7 +119,7 @@ def zero_level_mesh(model: gp.GPIS, resolution: int = 64, padding: float = 0.15)
     axes = [np.linspace(low[i], high[i], resolution) for i in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     world = grid * float(model.scale) + np.asarray(model.centre)
-    values = _batched(lambda p: gp.value(model, p), world.astype(np.asarray(model.centre).dtype))
+    values = _batched(gp.value, model, world.astype(np.asarray(model.centre).dtype))
     volume = values.reshape(resolution, resolution, resolution)
     if not (volume.min() < 0 < volume.max()):
         raise PointCloudError("the GPIS has no zero crossing in its bounding box: the fit did not produce a "

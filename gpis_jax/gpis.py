@@ -69,6 +69,11 @@ class GPISConfig:
     min_points: int = 10  # fewer surface points than this is an error
     interior: str = "deepest"  # interior sample (Eq. 11): "centre" (the paper) or "deepest" (centre if inside, else a medial point)
     sample_seed: int = 0  # seed of the surface sampling
+    sample_normal_weight: float = 0.0  # farthest-point sampling distance^2 = |dp|^2 + (w p_max)^2 |dn|^2: w > 0 (e.g. 0.1) samples both sides of thin walls; 0: plain distance
+    mesh_components: str = "all"  # mesh cleaning keeps "all" non-debris connected pieces or only the "largest"
+    fidelity_points: int = 2000  # held-out surface samples of the fidelity check (the gpis command and every sweep)
+    fidelity_normal_deg: float = 15.0  # fidelity guard: warn when the mean normal error at held-out samples exceeds this (deg)
+    fidelity_distance_m: float = 0.002  # fidelity guard: warn when the mean distance error at held-out samples exceeds this (m)
 
     def validate(self, section: str = "gpis") -> None:
         require(self.interior in ("centre", "deepest"), section, f"interior must be 'centre' or 'deepest', got {self.interior!r}")
@@ -78,6 +83,12 @@ class GPISConfig:
         require(self.noise_variance >= 0, section, "noise_variance must be >= 0")
         require(self.rbf_length > 0 and self.rbf_amplitude > 0, section, "rbf_length and rbf_amplitude must be > 0")
         require(0 <= self.duplicate_tol < 0.5, section, "duplicate_tol must be in [0, 0.5)")
+        require(self.mesh_components in ("all", "largest"), section,
+                f"mesh_components must be 'all' or 'largest', got {self.mesh_components!r}")
+        require(self.fidelity_points >= 10, section, "fidelity_points must be >= 10")
+        require(self.sample_normal_weight >= 0, section, "sample_normal_weight must be >= 0")
+        require(self.fidelity_normal_deg > 0 and self.fidelity_distance_m > 0, section,
+                "fidelity_normal_deg and fidelity_distance_m must be > 0")
 
 
 class GPIS(NamedTuple):

@@ -16,13 +16,19 @@ Normals of mesh samples are smooth (Phong) normals: barycentric interpolation of
 renormalised. Built-ins carry exact vertex normals of the surface they discretise (so sphere samples
 have exactly radial normals); loaded meshes get crease-aware corner normals (faces meeting at more
 than :data:`CREASE_ANGLE` are not averaged, so flat faces of a box keep their exact face normal).
-Mesh winding is made consistent and outward (trimesh ``fix_normals``) before sampling.
+Loaded meshes are cleaned (:func:`gpis_jax.mesh_cleaning.clean_mesh`: duplicate vertices, degenerate
+faces, back-to-back sliver pairs, debris pieces) and wound outward
+(:func:`gpis_jax.orientation.orient_mesh`: the mesh's own winding when it is consistent, closed or
+not, else visibility from outside) before sampling; ``ObjectSource.loader_path`` says which.
+Objects are named after the file stem, or the nearest folder above it when the stem is generic
+(:data:`GENERIC_NAMES`: ``.../025_mug/google_16k/textured.obj`` is ``025_mug``), unless a name is given.
 
 Everything here runs on the host with NumPy, before any tracing.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import warnings
 from dataclasses import dataclass
@@ -32,6 +38,8 @@ import numpy as np
 import trimesh
 
 from gpis_jax.errors import ConfigError, MeshError, PointCloudError
+from gpis_jax.mesh_cleaning import COMPONENT_MODES, clean_mesh
+from gpis_jax.orientation import orient_mesh
 from gpis_jax.samples import (
     SurfaceSamples,
     estimate_normals,
@@ -45,7 +53,9 @@ __all__ = [
     "MESH_EXTENSIONS",
     "CLOUD_EXTENSIONS",
     "SUPPORTED_EXTENSIONS",
+    "GENERIC_NAMES",
     "ObjectSource",
+    "object_name",
     "make_object",
     "load_object",
     "sample_surface",
@@ -57,6 +67,12 @@ CREASE_ANGLE = np.radians(30.0)  # radians; sharper edges keep separate normals 
 MESH_EXTENSIONS: tuple[str, ...] = (".glb", ".gltf", ".obj", ".off", ".ply", ".stl")
 CLOUD_EXTENSIONS: tuple[str, ...] = (".npy", ".npz", ".ply")  # .ply: a PLY without faces
 SUPPORTED_EXTENSIONS: tuple[str, ...] = tuple(sorted(set(MESH_EXTENSIONS) | set(CLOUD_EXTENSIONS)))
+GENERIC_NAMES: frozenset[str] = frozenset({  # file stems / folders that do not name the object (dataset layouts)
+    "nontextured", "textured", "textured_simple", "model", "model_normalized", "models", "mesh", "meshes",
+    "google_16k", "google_64k", "google_512k", "poisson", "tsdf", "scan", "scans", "object", "objects",
+    "untitled", "scene", "collision", "visual", "points", "cloud", "pointcloud", "point_cloud", "merged",
+    "output", "decimated", "simplified", "raw", "processed",
+})
 _MM_EXTENT = 2.0  # metres; a larger object is taken to be in millimetres
 _MIN_CLOUD_POINTS = 10  # fewest points a loaded cloud may have (after deduplication)
 _DENSE_FACTOR = 50  # dense samples per training sample before farthest-point subsampling
@@ -344,7 +360,7 @@ class ObjectSource:
     """An object to model: a mesh or a raw point cloud with outward normals.
 
     Attributes:
-      name: short name (the built-in's name or the file stem).
+      name: short name: the given name, the built-in's, or :func:`object_name` of the file.
       mesh: watertight-if-possible mesh in metres with outward winding, or None for a cloud.
       points: ``(m, 3)`` cloud points in metres (validated, deduplicated), or None for a mesh.
       normals: ``(m, 3)`` outward unit normals of ``points`` (read or estimated), or None.
@@ -352,6 +368,11 @@ class ObjectSource:
       vertex_normals: ``(V, 3)`` exact outward vertex normals of ``mesh`` when known (built-ins), else
         None (then crease-aware normals are computed from the faces).
       normals_estimated: True when a cloud's normals were estimated (:func:`estimate_normals`).
+      loader_path: how the outward side was found: ``"builtin"``; for meshes ``"closed"``, ``"open"``
+        or ``"visibility"`` (:data:`gpis_jax.orientation.MESH_PATHS`); for clouds ``"cloud"``
+        (normals read from the file) or ``"cloud-estimated"``.
+      loader_report: JSON-friendly facts of the loading (``cleaning`` and ``orientation`` dicts for
+        meshes), or None for built-ins.
     """
 
     name: str
@@ -361,6 +382,8 @@ class ObjectSource:
     source: str = "builtin"
     vertex_normals: np.ndarray | None = None
     normals_estimated: bool = False
+    loader_path: str = "builtin"
+    loader_report: dict | None = None
 
     @property
     def is_cloud(self) -> bool:
@@ -394,24 +417,48 @@ def _warn_units(extents: np.ndarray, scale, where: str) -> None:
         )
 
 
-def _make_outward(mesh: trimesh.Trimesh, where: str) -> trimesh.Trimesh:
-    """Consistent winding; outward by volume (watertight) or by a centroid vote (open meshes)."""
-    if mesh.is_watertight:
-        mesh.fix_normals(multibody=True)
-        return mesh
-    n_open = len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
-    warnings.warn(
-        f"{where}: mesh is not watertight ({n_open} open edges); it is still used, but inside/outside "
-        "and the outward direction of normals are guessed (normals voted away from the centroid)",
-        stacklevel=3,
-    )
-    trimesh.repair.fix_winding(mesh)
-    tri = mesh.triangles
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # area-weighted normals
-    vote = np.einsum("fi,fi->", cross, tri.mean(axis=1) - mesh.vertices.mean(axis=0))
-    if vote < 0:
-        mesh.invert()
-    return mesh
+def _check_name(name) -> str:
+    if not isinstance(name, str) or not name.strip() or any(c in name for c in "/\\\0") or name.strip() in (".", ".."):
+        raise ConfigError(f"object name must be a non-empty string without path separators; got {name!r}")
+    return name.strip()
+
+
+def object_name(spec, name: str | None = None) -> str:
+    """The name an object goes by: ``name`` if given (checked), a built-in's own name, else the file
+    stem, or when the stem is generic (:data:`GENERIC_NAMES`, any case) the nearest folder above it
+    whose name is not (``ycb/025_mug/google_16k/nontextured.stl`` -> ``025_mug``; the stem if every
+    folder is generic). A spec without a supported extension (a name already) is returned as it is.
+
+    Raises:
+      ConfigError: ``name`` empty or holding a path separator.
+    """
+    if name is not None:
+        return _check_name(name)
+    spec = str(spec)
+    if spec in _BUILDERS:
+        return spec
+    path = Path(spec).expanduser()
+    stem = path.stem if path.suffix.lower() in SUPPORTED_EXTENSIONS else path.name  # a name stays itself
+    if stem.lower() not in GENERIC_NAMES:
+        return stem
+    for folder in path.absolute().parents:
+        if folder.name and folder.name.lower() not in GENERIC_NAMES:
+            return folder.name
+    return stem
+
+
+def _loaded_mesh(mesh: trimesh.Trimesh, components: str, where: str) -> tuple[trimesh.Trimesh, str, dict]:
+    """Clean and orient a loaded mesh (metres); warn when something was removed or the winding
+    needed more than the mesh's own closed, consistent faces. Returns ``(mesh, path, report)``."""
+    cleaned, cleaning = clean_mesh(mesh, components=components, where=where)
+    oriented, orientation = orient_mesh(cleaned, where=where)
+    notes = [f"cleaned before sampling ({cleaning.describe()})"] if cleaning.changed else []
+    if orientation.path != "closed" or notes:
+        notes.append(("the cleaned mesh is " if notes else "mesh is ") + orientation.describe())
+    if notes:
+        warnings.warn(f"{where}: " + "; ".join(notes) + f" [loader path: {orientation.path}]", stacklevel=3)
+    report = {"cleaning": dataclasses.asdict(cleaning), "orientation": dataclasses.asdict(orientation)}
+    return oriented, orientation.path, report
 
 
 def _geometry_from_trimesh(loaded, where: str):
@@ -464,7 +511,8 @@ def _load_array_cloud(path: Path, where: str):
     return arr[:, :3], (arr[:, 3:] if arr.shape[1] == 6 else None)
 
 
-def load_object(spec: str, *, scale: float | None = None) -> ObjectSource:
+def load_object(spec: str, *, scale: float | None = None, name: str | None = None,
+                components: str = "all") -> ObjectSource:
     """Load an object: a built-in name, a mesh file or a raw point cloud with (or without) normals.
 
     Args:
@@ -475,26 +523,35 @@ def load_object(spec: str, *, scale: float | None = None) -> ObjectSource:
         normals get :func:`estimate_normals`.
       scale: multiplies all coordinates (e.g. 0.001 for a file in millimetres). When None and the
         largest extent exceeds 2 (it looks like millimetres), a warning says to pass 0.001.
+      name: the object's name in results, tables and titles; default :func:`object_name` of ``spec``.
+      components: mesh pieces to keep: ``"all"`` non-debris pieces or the ``"largest"``
+        (:func:`gpis_jax.mesh_cleaning.clean_mesh`).
 
     Returns:
-      An :class:`ObjectSource` in metres (if ``scale`` was right), mesh winding outward.
+      An :class:`ObjectSource` in metres (if ``scale`` was right), mesh cleaned and wound outward
+      (``loader_path`` says how).
 
     Raises:
-      MeshError: unknown built-in and no such file, unreadable/empty mesh file, unsupported extension.
+      MeshError: unknown built-in and no such file, unreadable/empty mesh file, unsupported extension,
+        nothing of positive area left after cleaning.
       PointCloudError: unreadable/empty cloud, NaN/inf, zero normals, bad shapes, too few points.
-      ConfigError: ``scale`` not a positive finite number.
+      ConfigError: ``scale`` not a positive finite number; a bad ``name`` or ``components``.
 
     Warns:
-      UserWarning: extents look like millimetres; a mesh that is not watertight.
+      UserWarning: extents look like millimetres; a mesh that cleaning changed or whose outward side
+        was not given by closed, consistent winding (the message names the loader path).
     """
     s = _check_scale(scale)
     spec = str(spec)
+    label = object_name(spec, name)
+    if components not in COMPONENT_MODES:
+        raise ConfigError(f"components must be one of {COMPONENT_MODES}; got {components!r}")
     if spec in _BUILDERS:
         mesh, vn = _builtin(spec)
         if s != 1.0:
             mesh.apply_scale(s)
             mesh.vertex_normals = vn
-        return ObjectSource(name=spec, mesh=mesh, source="builtin", vertex_normals=vn)
+        return ObjectSource(name=label, mesh=mesh, source="builtin", vertex_normals=vn)
     path = Path(spec).expanduser()
     ext = path.suffix.lower()
     if not path.exists():
@@ -527,8 +584,8 @@ def load_object(spec: str, *, scale: float | None = None) -> ObjectSource:
         _warn_units(mesh.extents, scale, where)
         if s != 1.0:
             mesh.apply_scale(s)
-        mesh = _make_outward(mesh, where)
-        return ObjectSource(name=path.stem, mesh=mesh, source=where)
+        mesh, loader_path, report = _loaded_mesh(mesh, components, where)
+        return ObjectSource(name=label, mesh=mesh, source=where, loader_path=loader_path, loader_report=report)
 
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
@@ -548,11 +605,13 @@ def load_object(spec: str, *, scale: float | None = None) -> ObjectSource:
         normals = estimate_normals(pts)
     samples, _ = validate_samples(pts, normals, min_points=_MIN_CLOUD_POINTS, where=where)
     return ObjectSource(
-        name=path.stem,
+        name=label,
         points=samples.points,
         normals=samples.normals,
         source=where,
         normals_estimated=estimated,
+        loader_path="cloud-estimated" if estimated else "cloud",
+        loader_report={"points": int(len(samples.points)), "normals_estimated": bool(estimated)},
     )
 
 
@@ -627,7 +686,7 @@ def _check_count(count, name: str) -> int:
     return int(count)
 
 
-def sample_surface(source: ObjectSource, count: int = 60, seed: int = 0) -> SurfaceSamples:
+def sample_surface(source: ObjectSource, count: int = 60, seed: int = 0, *, normal_weight: float = 0.0) -> SurfaceSamples:
     """Training samples for the GPIS (paper Eq. 7-8): about ``count`` evenly spread surface points.
 
     Meshes: ``50 * count`` (at least 2,000) area-weighted random points with smooth outward normals,
@@ -638,6 +697,9 @@ def sample_surface(source: ObjectSource, count: int = 60, seed: int = 0) -> Surf
       source: from :func:`load_object`.
       count: points wanted (the paper uses 60).
       seed: random seed of the dense sampling and of the first farthest point.
+      normal_weight: ``[gpis] sample_normal_weight``: > 0 measures the farthest-point distance
+        between oriented points (:func:`farthest_point_subsample`), so thin walls get samples on
+        both sides; 0 (default) is the plain distance.
 
     Returns:
       :class:`SurfaceSamples` in the object's frame, metres, validated by :func:`validate_samples`.
@@ -649,7 +711,7 @@ def sample_surface(source: ObjectSource, count: int = 60, seed: int = 0) -> Surf
         points, normals = _mesh_random_samples(source, max(_DENSE_FACTOR * count, 2000), rng)
     else:
         points, normals = source.points, source.normals
-    idx = farthest_point_subsample(points, count, seed=seed)
+    idx = farthest_point_subsample(points, count, seed=seed, normals=normals, normal_weight=normal_weight)
     samples, _ = validate_samples(points[idx], normals[idx], min_points=min(10, count), where=where)
     return samples
 

@@ -24,10 +24,13 @@ class FittedObject(NamedTuple):
     source: object
 
 
-def fit_object(object_spec, config: gp.GPISConfig = gp.GPISConfig(), *, scale: float | None = None) -> FittedObject:
-    """Load ``object_spec`` (a built-in name or a mesh/cloud path), sample ``config.num_samples``
-    surface points with ``config.sample_seed`` and fit the GPIS (errors: see ``load_object``, ``fit``)."""
-    source = load_object(object_spec, scale=scale)
-    samples = sample_surface(source, count=config.num_samples, seed=config.sample_seed)
+def fit_object(object_spec, config: gp.GPISConfig = gp.GPISConfig(), *, scale: float | None = None,
+               name: str | None = None) -> FittedObject:
+    """Load ``object_spec`` (a built-in name or a mesh/cloud path; ``name`` overrides the name it goes
+    by, ``config.mesh_components`` picks the mesh pieces kept), sample ``config.num_samples`` surface
+    points with ``config.sample_seed`` and fit the GPIS (errors: see ``load_object``, ``fit``)."""
+    source = load_object(object_spec, scale=scale, name=name, components=config.mesh_components)
+    samples = sample_surface(source, count=config.num_samples, seed=config.sample_seed,
+                             normal_weight=config.sample_normal_weight)
     model, report = gp.fit(samples.points, samples.normals, config, where=source.name)
     return FittedObject(model, report, samples, source)

@@ -8,8 +8,7 @@ from typing import NamedTuple
 
 from . import files
 from . import gpis as gp
-from .fidelity import fidelity, fidelity_figure, zero_level_mesh
-from .objects import dense_samples
+from .fidelity import fidelity_figure, fidelity_guard, zero_level_mesh
 from .pipeline import fit_object
 
 GPIS_FILES = ("gpis.json", "zero_level.ply", "gpis.png")
@@ -23,16 +22,17 @@ class GPISReport(NamedTuple):
 
 
 def gpis_report(object_spec: str, config: gp.GPISConfig = gp.GPISConfig(), *, scale=None, resolution: int = 64,
-                held_out: int = 2000) -> GPISReport:
-    """Fit the GPIS of an object and measure it at ``held_out`` surface samples of the true object."""
-    model, report, samples, source = fit_object(object_spec, config, scale=scale)
-    evaluation = dense_samples(source, count=held_out)
+                name: str | None = None) -> GPISReport:
+    """Fit the GPIS of an object and measure it at ``config.fidelity_points`` held-out surface samples
+    of the true object (:func:`~gpis_jax.fidelity.fidelity_guard`: warns on a poor fit)."""
+    model, report, samples, source = fit_object(object_spec, config, scale=scale, name=name)
     zero_mesh = zero_level_mesh(model, resolution=resolution)
     summary = {
         "object": source.name,
         "source": str(source.source),
+        "loader": {"path": source.loader_path, **(source.loader_report or {})},
         "fit": dataclasses.asdict(report),
-        "fidelity": fidelity(model, evaluation),
+        "fidelity": fidelity_guard(model, source, config),
         "zero_level": {"vertices": int(len(zero_mesh.vertices)), "faces": int(len(zero_mesh.faces)),
                        "watertight": bool(zero_mesh.is_watertight)},
         "config": dataclasses.asdict(config),

@@ -12,12 +12,11 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 from scipy.spatial import ConvexHull, cKDTree
 from scipy.spatial.distance import cdist
 
 from gpis_jax.errors import ConfigError, PointCloudError
+from gpis_jax.orientation import orient_cloud_normals
 
 __all__ = [
     "SurfaceSamples",
@@ -186,24 +185,20 @@ def validate_samples(
 
 
 def estimate_normals(points, k: int = 12) -> np.ndarray:
-    """Outward unit normals of a raw cloud by PCA over the ``k`` nearest neighbours.
+    """Outward unit normals of a raw cloud: PCA over the ``k`` nearest neighbours, then orientation.
 
     Each normal is the eigenvector of the smallest eigenvalue of the covariance of the point and its
-    ``k`` nearest neighbours (scipy ``cKDTree``). Orientation (Hoppe et al. 1992 style):
+    ``k`` nearest neighbours (scipy ``cKDTree``). Its sign is chosen by
+    :func:`gpis_jax.orientation.orient_cloud_normals`: a minimum spanning tree propagation seeded at
+    convex-hull vertices (always visible from outside), with a wall-aware rule for neighbours across
+    a thin wall; no centroid vote, so the inner surfaces of bowls and mugs come out pointing into the
+    cavity (away from the material). A second pass refits each plane to the neighbours whose oriented
+    normals are within 60 degrees of the point's (dropping those across a thin wall, which tilt the
+    first fit), keeps the sign their normals agree on, and orients once more.
 
-    1. a k-NN graph keeps only *tangential* neighbour pairs (the offset makes an angle of more than
-       60 degrees with both normals), so pairs facing each other across a thin wall are not linked;
-    2. a minimum spanning tree of that graph with edge cost ``1 - |n_i . n_j|`` is grown from, per
-       connected piece, the point farthest from the centroid, whose normal is set to point away from
-       the centroid (at the farthest point the outward normal always does);
-    3. every other normal is flipped to agree with its parent in the tree;
-    4. finally, if the mean of ``n . (p - centroid)`` is negative, all normals are flipped.
-
-    Limits: works for closed, reasonably dense clouds of convex, star-shaped and smoothly non-convex
-    objects (tubes, bottles, a curved banana). It can fail where the sampling is coarser than a wall's
-    thickness or a gap's width, across sharp edges sampled with only one or two points, on pieces
-    disconnected from the rest (their orientation falls back to the centroid rule), and on open scans
-    (one-sided views), where "outward" is undefined; check such clouds visually or supply normals.
+    Limits (see ``orient_cloud_normals``): the sampling must resolve walls, gaps and sharp edges;
+    open one-sided scans have no defined outside beyond what the convex hull sees; check such clouds
+    visually or supply normals.
 
     Args:
       points: ``(m, 3)`` positions, metres, ``m >= 4``.
@@ -226,65 +221,47 @@ def estimate_normals(points, k: int = 12) -> np.ndarray:
     if k < 3:
         raise ConfigError(f"estimate_normals: k must be >= 3; got {k}")
     k = min(int(k), m - 1)
-    tree = cKDTree(pts)
-    dist, nbr = tree.query(pts, k=k + 1)  # column 0 is the point itself
-    local = pts[nbr] - pts[nbr].mean(axis=1, keepdims=True)  # (m, k+1, 3)
-    cov = np.einsum("mki,mkj->mij", local, local)
-    _, vecs = np.linalg.eigh(cov)
-    normals = vecs[:, :, 0]  # smallest eigenvalue
-
-    centroid = pts.mean(axis=0)
-    radial = pts - centroid
-    # start from the centroid rule; the tree propagation below overrides it where it disagrees
-    normals = np.where((np.einsum("mi,mi->m", normals, radial) < 0)[:, None], -normals, normals)
-
-    # tangential k-NN edges, cost 1 - |n_i . n_j| (+ a tiny distance term to break ties)
-    i_idx = np.repeat(np.arange(m), k)
-    j_idx = nbr[:, 1:].reshape(-1)
-    offset = pts[j_idx] - pts[i_idx]
-    off_len = np.linalg.norm(offset, axis=1)
-    ok = off_len > 0
-    off_dir = np.where(ok[:, None], offset / np.where(ok, off_len, 1.0)[:, None], 0.0)
-    tangential = (np.abs(np.einsum("ei,ei->e", normals[i_idx], off_dir)) < 0.5) & (
-        np.abs(np.einsum("ei,ei->e", normals[j_idx], off_dir)) < 0.5
-    )
-    keep = ok & tangential
-    i_idx, j_idx, off_len = i_idx[keep], j_idx[keep], off_len[keep]
-    scale = max(float(dist[:, 1:].mean()), 1e-300)
-    cost = 1.0 - np.abs(np.einsum("ei,ei->e", normals[i_idx], normals[j_idx])) + 1e-3 * off_len / scale
-    cost = np.maximum(cost, 1e-9)  # zero weights would vanish from the sparse graph
-    graph = coo_matrix((cost, (i_idx, j_idx)), shape=(m, m)).tocsr()
-    graph = graph.maximum(graph.T)
-    tree_graph = minimum_spanning_tree(graph)
-    tree_graph = tree_graph + tree_graph.T
-    n_comp, labels = connected_components(tree_graph, directed=False)
-    far = np.linalg.norm(radial, axis=1)
-    for c in range(n_comp):
-        members = np.flatnonzero(labels == c)
-        root = members[np.argmax(far[members])]
-        if np.dot(normals[root], radial[root]) < 0:
-            normals[root] = -normals[root]
-        order, parent = breadth_first_order(tree_graph, root, directed=False, return_predecessors=True)
-        for node in order[1:]:  # parents come before children in BFS order
-            if np.dot(normals[node], normals[parent[node]]) < 0:
-                normals[node] = -normals[node]
-    if np.mean(np.einsum("mi,mi->m", normals, radial)) < 0:
-        normals = -normals
-    return normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    _, nbr = cKDTree(pts).query(pts, k=k + 1)  # column 0 is the point itself
+    oriented = orient_cloud_normals(pts, _plane_normals(pts, nbr), k=k)
+    # second pass: fit each plane to the neighbours facing the same way only, so that points across a
+    # thin wall (whose oriented normals oppose) do not tilt it; then orient again
+    same_side = np.einsum("mki,mi->mk", oriented[nbr], oriented) > 0.5
+    refined = _plane_normals(pts, nbr, same_side)
+    reference = np.einsum("mk,mki->mi", same_side, oriented[nbr])
+    refined = np.where((np.einsum("mi,mi->m", refined, reference) < 0)[:, None], -refined, refined)
+    refined = np.where((same_side.sum(axis=1) >= 4)[:, None], refined, oriented)
+    return orient_cloud_normals(pts, refined, k=k)
 
 
-def farthest_point_subsample(points, count: int, seed: int = 0) -> np.ndarray:
+def _plane_normals(points: np.ndarray, neighbours: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """Unit normals ``(m, 3)`` (any sign) of the least-squares planes through each row of
+    ``points[neighbours]`` ``(m, k+1)``: the covariance's smallest eigenvector (``mask``: rows used)."""
+    local = points[neighbours]
+    weight = np.ones(neighbours.shape) if mask is None else mask.astype(float)
+    mean = np.einsum("mk,mki->mi", weight, local) / np.maximum(weight.sum(axis=1), 1.0)[:, None]
+    centred = (local - mean[:, None, :]) * weight[..., None]
+    _, vectors = np.linalg.eigh(np.einsum("mki,mkj->mij", centred, centred))
+    return vectors[:, :, 0]
+
+
+def farthest_point_subsample(points, count: int, seed: int = 0, *, normals=None, normal_weight: float = 0.0) -> np.ndarray:
     """Indices of ``count`` points chosen by greedy farthest-point sampling (deterministic).
 
     The first index is drawn with ``numpy.random.default_rng(seed)``; each next one is the point
-    farthest (Euclidean) from all chosen so far (ties: the lowest index). The same inputs always give
-    the same indices, in selection order. If ``count >= m`` all ``m`` indices are returned, still in
+    farthest from all chosen so far (ties: the lowest index). The distance is Euclidean, or with
+    ``normals`` and ``normal_weight = w > 0`` that of oriented points,
+    ``d^2 = |p_i - p_j|^2 + (w p_max)^2 |n_i - n_j|^2`` (``p_max``: :func:`cloud_diameter`): the two
+    sides of a thin wall, a few millimetres apart but with opposite normals, are then far apart, so
+    both get samples (and sharply curved parts a few more). The same inputs always give the same
+    indices, in selection order. If ``count >= m`` all ``m`` indices are returned, still in
     farthest-point order.
 
     Args:
       points: ``(m, 3)`` positions, metres.
       count: how many to choose, ``>= 1``.
       seed: picks the starting point.
+      normals: ``(m, 3)`` unit normals (used only when ``normal_weight > 0``).
+      normal_weight: ``w`` above (dimensionless, >= 0).
 
     Returns:
       ``(min(count, m),)`` int64 indices into ``points``.
@@ -293,8 +270,15 @@ def farthest_point_subsample(points, count: int, seed: int = 0) -> np.ndarray:
     m = len(pts)
     if int(count) != count or count < 1:
         raise ConfigError(f"farthest_point_subsample: count must be an integer >= 1; got {count}")
+    if not (np.isfinite(normal_weight) and normal_weight >= 0):
+        raise ConfigError(f"farthest_point_subsample: normal_weight must be finite and >= 0; got {normal_weight}")
     if m == 0:
         raise PointCloudError("farthest_point_subsample: no points given")
+    if normal_weight > 0:
+        nrm = as_xyz_array(normals, "normals", "farthest_point_subsample")
+        if nrm.shape != pts.shape:
+            raise PointCloudError(f"farthest_point_subsample: normals {nrm.shape} must match points {pts.shape}")
+        pts = np.hstack([pts, (normal_weight * cloud_diameter(pts)) * nrm])
     count = min(int(count), m)
     chosen = np.empty(count, dtype=np.int64)
     chosen[0] = int(np.random.default_rng(seed).integers(m))

@@ -67,7 +67,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from gpis_jax.errors import HandSpecError
+from gpis_jax.errors import HandSpecError, OptionError
 from gpis_jax.safe_math import safe_norm
 
 from .kinematics import Hand, _subtree, forward
@@ -578,7 +578,7 @@ def _exclusion_mask(hand: Hand, exclude) -> np.ndarray:
             index = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body) if isinstance(body, str) else int(body)
             if not 0 <= index < model.nbody:
                 names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in range(model.nbody)]
-                raise ValueError(f"body {body!r} not in hand {hand.name!r}; bodies: {', '.join(names)}")
+                raise OptionError(f"body {body!r} not in hand {hand.name!r}; bodies: {', '.join(names)}")
             ids.append(index)
         mask[ids[0], ids[1]] = mask[ids[1], ids[0]] = True
     return mask
@@ -599,7 +599,7 @@ def self_penetration_mujoco(hand: Hand, q_batch, *, exclude=None):
     """
     q_batch = np.atleast_2d(np.asarray(q_batch, float))
     if q_batch.shape[1] != hand.dof:
-        raise ValueError(f"q_batch must have shape (B, {hand.dof}) for hand {hand.name!r}, got {q_batch.shape}")
+        raise OptionError(f"q_batch must have shape (B, {hand.dof}) for hand {hand.name!r}, got {q_batch.shape}")
     model = _self_contact_model(hand.mj_model)
     data = mujoco.MjData(model)
     mask = _exclusion_mask(hand, exclude)

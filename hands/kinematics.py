@@ -26,7 +26,7 @@ import numpy as np
 with contextlib.redirect_stdout(io.StringIO()):  # mjx prints "Failed to import warp": harmless, no Warp backend
     from mujoco import mjx
 
-from gpis_jax.errors import HandSpecError
+from gpis_jax.errors import HandSpecError, OptionError
 from gpis_jax.precision import cast_floating
 from gpis_jax.safe_math import fibonacci_sphere, skew
 
@@ -496,7 +496,7 @@ def fingertip_frames_and_jacobian(hand: Hand, palm_pos, palm_rot, q, method: str
     """:func:`fingertip_frames` and :func:`hand_jacobian` from ONE forward-kinematics pass:
     ``(tip_pos_world (n, 3), tip_normal_world (n, 3), J_k (6n, 6 + dof))``, world frame."""
     if method not in JACOBIAN_METHODS:
-        raise ValueError(f"method {method!r} unknown; methods: {', '.join(JACOBIAN_METHODS)}")
+        raise OptionError(f"method {method!r} unknown; methods: {', '.join(JACOBIAN_METHODS)}")
     q = _float(q)
     blocks = _finger_blocks_autodiff if method == "autodiff" else _finger_blocks_geometric
     linear, angular, tip_pos_palm, tip_rot_palm = blocks(hand, q)  # palm frame: (n,3,dof), (n,3,dof), (n,3), (n,3,3)

@@ -21,6 +21,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from gpis_jax.errors import OptionError
+
 BACKENDS = ("auto", "mujoco", "matplotlib")
 _NORMAL_LENGTH = 0.03  # m, drawn length of fingertip normals
 
@@ -53,10 +55,10 @@ def _check_extra(extra_geoms):
         need = {"sphere": ("pos", "radius"), "box": ("pos", "size"), "capsule": ("from", "to", "radius"),
                 "points": ("points",)}
         if kind not in need:
-            raise ValueError(f"extra_geoms[{index}]: type {kind!r} unknown; types: {', '.join(need)}")
+            raise OptionError(f"extra_geoms[{index}]: type {kind!r} unknown; types: {', '.join(need)}")
         missing = [k for k in need[kind] if k not in geom]
         if missing:
-            raise ValueError(f"extra_geoms[{index}] ({kind}): missing {', '.join(missing)}")
+            raise OptionError(f"extra_geoms[{index}] ({kind}): missing {', '.join(missing)}")
         checked.append(geom)
     return checked
 
@@ -225,10 +227,10 @@ def render_hand(hand, out_path, q=None, palm_pos=None, palm_rot=None, extra_geom
     Returns the backend used ("mujoco" or "matplotlib").
     """
     if backend not in BACKENDS:
-        raise ValueError(f"backend {backend!r} unknown; backends: {', '.join(BACKENDS)}")
+        raise OptionError(f"backend {backend!r} unknown; backends: {', '.join(BACKENDS)}")
     q = np.asarray(hand.q_star if q is None else q, float)
     if q.shape != (hand.dof,):
-        raise ValueError(f"q must have shape ({hand.dof},) for hand {hand.name!r}, got {q.shape}")
+        raise OptionError(f"q must have shape ({hand.dof},) for hand {hand.name!r}, got {q.shape}")
     palm_pos = np.zeros(3) if palm_pos is None else np.asarray(palm_pos, float)
     palm_rot = np.eye(3) if palm_rot is None else np.asarray(palm_rot, float)
     extra = _check_extra(extra_geoms)

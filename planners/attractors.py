@@ -32,6 +32,13 @@ Beyond the paper (both off with their gains at 0, ``configs/paper.toml``):
   further still converges.
 - Spacing (:func:`spacing_push`): attractors of different fingers closer than ``spacing`` (the
   fingertip width times ``attractor_spacing``) push each other apart along the surface.
+- Opposed start (:func:`oppose_attractors`, ``attractor_init = "opposed"``): the pad-normal rays
+  put every attractor on the face in front of its finger; with the palm facing the object that is
+  one face for all fingers, and the Eq. 34 drift and the opposition bias are too slow to carry one
+  contact around the object (measured: contact normals within ~60 degrees of each other, no force
+  closure). The finger whose pad normal most opposes the others' (the thumb; found from the
+  kinematics, no hand-specific names) starts instead on the far side of the object, where the
+  line from the interior point against the others' mean normal leaves the surface.
 """
 
 from __future__ import annotations
@@ -40,7 +47,7 @@ import jax
 import jax.numpy as jnp
 
 from gpis_jax import gpis as gp
-from gpis_jax.safe_math import clip_norm, safe_norm
+from gpis_jax.safe_math import clip_norm, safe_norm, safe_normalize
 
 from .config import PlannerConfig
 from .ik import damped_pinv
@@ -97,6 +104,26 @@ def init_attractor(gpis, fingertip, surface_points, config: PlannerConfig, pad_n
         return start
     found_pad, on_pad = _ray_crossing(gpis, fingertip, pad_normal * gpis.scale, config)
     return jnp.where(found_pad, on_pad, start)
+
+
+def opposing_finger(pad_normals):
+    """Index of the finger whose pad normal (n, 3) most opposes the mean of the others' (the thumb)."""
+    n = pad_normals.shape[0]
+    others = (jnp.sum(pad_normals, axis=0)[None, :] - pad_normals) / max(n - 1, 1)
+    return jnp.argmin(jnp.sum(pad_normals * others, axis=1))
+
+
+def oppose_attractors(gpis, attractors, pad_normals, config: PlannerConfig):
+    """Move the opposing finger's attractor (:func:`opposing_finger`) to the far side of the object
+    from the others: the first zero crossing on the ray from ``interior + p_max d`` toward the interior,
+    ``d`` minus the others' mean outward normal; unchanged if that ray finds no crossing."""
+    k = opposing_finger(pad_normals)
+    normals = jax.vmap(lambda p: gp.surface(gpis, p)[1])(attractors)
+    mask = (jnp.arange(attractors.shape[0]) != k)[:, None]
+    direction = -safe_normalize(jnp.sum(jnp.where(mask, normals, 0.0), axis=0))
+    start = gpis.interior + 2.0 * gpis.scale * direction
+    found, point = _ray_crossing(gpis, start, gpis.interior - start, config)
+    return attractors.at[k].set(jnp.where(found, point, attractors[k]))
 
 
 def min_norm_weights(vectors, iterations: int = 64):

@@ -15,6 +15,8 @@ have no candidate on that direction.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -82,25 +84,38 @@ def baseline_search(problem: Problem, palm_pos, palm_rot, directions, config: Ba
         reason=jnp.where(feasible, CONVERGED, MAX_STEPS).astype(jnp.int32),
         window_palm_pos=palm_pos, window_q=q, window_attractors=contacts,
         position_error=jnp.zeros(n, palm_pos.dtype), normal_error=best_error, surface_error=jnp.zeros(n, palm_pos.dtype),
+        best_residual=jnp.zeros((), palm_pos.dtype), best_step=steps,
     )
 
 
-_search_batch = jax.jit(
-    lambda problem, palm_pos, palm_rot, directions, config, planner: jax.vmap(
-        lambda p, r: baseline_search(problem, p, r, directions, config, planner))(palm_pos, palm_rot),
-    static_argnums=(4, 5),
-)
+def _search_batch_fn(problem, palm_pos, palm_rot, directions, config, planner):
+    return jax.vmap(lambda p, r: baseline_search(problem, p, r, directions, config, planner))(palm_pos, palm_rot)
+
+
+# Module level; the search's shape-setting BaselineConfig is static, the planner config (only its
+# normal_tol_deg is used) a traced pytree, so other planner gains do not recompile.
+_search_batch = jax.jit(_search_batch_fn, static_argnums=(4,))
 
 
 @full_precision
 def search(problem: Problem, palm_pos, palm_rot, config: BaselineConfig, planner: PlannerConfig, chunk: int = 50, progress=None):
-    """The baseline for a batch of palm poses (B, 3), (B, 3, 3), in chunks of ``chunk`` poses."""
+    """The baseline for a batch of palm poses (B, 3), (B, 3, 3), in chunks of ``chunk`` poses.
+
+    A short last chunk is padded with copies of its last pose (dropped again), so one batch shape
+    compiles. ``config.seed`` only draws the directions on the host and so never recompiles.
+    """
     dtype = problem.gpis.centre.dtype
     directions = jnp.asarray(closing_directions(problem.hand.q_star.shape[0], config), dtype)
+    static = dataclasses.replace(config, seed=0)  # the jit key: only the shape-setting fields
+    palm_pos, palm_rot = np.asarray(palm_pos), np.asarray(palm_rot)
+    count = len(palm_pos)
+    chunk = max(min(int(chunk), count), 1)
     parts = []
-    for start in range(0, len(palm_pos), chunk):
-        parts.append(_search_batch(problem, jnp.asarray(palm_pos[start:start + chunk], dtype),
-                                   jnp.asarray(palm_rot[start:start + chunk], dtype), directions, config, planner))
+    for start in range(0, count, chunk):
+        rows = np.minimum(np.arange(start, start + chunk), count - 1)
+        found = _search_batch(problem, jnp.asarray(palm_pos[rows], dtype), jnp.asarray(palm_rot[rows], dtype),
+                              directions, static, planner)
+        parts.append(jax.tree_util.tree_map(lambda x: x[:min(chunk, count - start)], found))
         if progress is not None:
-            progress(min(start + chunk, len(palm_pos)), 0)
+            progress(min(start + chunk, count), 0)
     return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *parts)

@@ -124,7 +124,7 @@ def clearance_rows(hand, points: BodyPoints, spheres: SelfCollisionSpheres, gpis
     rows, targets = [], []
 
     object_violation = jnp.zeros((0,), dtype)
-    if config.collision_gain > 0 and len(points.body):
+    if config.enabled("collision_gain") and len(points.body):
         positions = points_world(pose, points.body, points.offset)
         # Pick each body's worst point by the cheap value l (scaled to metres by p_max, which is
         # what |dl/dp| is on the surface), then take the exact first-order distance and normal there.
@@ -142,7 +142,7 @@ def clearance_rows(hand, points: BodyPoints, spheres: SelfCollisionSpheres, gpis
         targets.append(weight * config.collision_gain * jnp.maximum(object_violation, 0.0))
 
     self_violation = jnp.zeros((0,), dtype)
-    if config.self_collision_gain > 0 and layout.self_groups.shape[0]:
+    if config.enabled("self_collision_gain") and layout.self_groups.shape[0]:
         centres = points_world(pose, spheres.body, spheres.offset)
         radius = jnp.asarray(spheres.radius, dtype)
         pairs = spheres.pair_index

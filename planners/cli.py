@@ -1,7 +1,8 @@
 """``gpis-grasp``: the command line. Thin: it parses, calls the library and writes files.
 
 Subcommands: ``sweep`` (plan a palm-pose grid), ``gpis`` (fit and check a GPIS), ``hands`` (list or
-draw the hands), ``tables`` (reproduce the paper's tables and figures). Every bad input exits with
+draw the hands), ``tables`` (reproduce the paper's tables and figures), ``validate`` (physics
+validation of a sweep's grasps in MuJoCo), ``render`` (pictures of planned grasps). Every bad input exits with
 status 2 and a one-line ``error: ...`` message, and nothing partial is written.
 """
 
@@ -10,6 +11,37 @@ from __future__ import annotations
 import argparse
 import sys
 import warnings
+
+
+def compilation_cache_dir() -> str | None:
+    """Where the CLI keeps JAX's persistent compilation cache: ``$JAX_COMPILATION_CACHE_DIR`` if set,
+    else ``$XDG_CACHE_HOME/gpis-grasp/jax`` (default ``~/.cache/gpis-grasp/jax``); None (off) when
+    ``GPIS_GRASP_NO_CACHE`` is set to anything but ``""`` or ``0``."""
+    import os
+    from pathlib import Path
+
+    if os.environ.get("GPIS_GRASP_NO_CACHE", "") not in ("", "0"):
+        return None
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return os.environ["JAX_COMPILATION_CACHE_DIR"]
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return str(Path(base) / "gpis-grasp" / "jax")
+
+
+def enable_compilation_cache() -> str | None:
+    """Turn on JAX's persistent compilation cache for this process (the CLI only; importing the library
+    never does): every compilation is stored, however quick or small, so a later process with the
+    same hand, object size, batch bucket and static config loads it instead of compiling. Returns the
+    directory, or None when turned off (:func:`compilation_cache_dir`)."""
+    import jax
+
+    path = compilation_cache_dir()
+    if path is None:
+        return None
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    return path
 
 
 def _add_common(parser):
@@ -25,11 +57,18 @@ def cmd_sweep(args) -> int:
     from .config import apply_overrides, load_config
     from .sweep import SWEEP_FILES, run_sweep, write_sweep
 
-    config = apply_overrides(load_config(args.config), poses=args.poses, max_steps=args.max_steps, seed=args.seed)
+    config = apply_overrides(load_config(args.config), poses=args.poses, max_steps=args.max_steps, seed=args.seed,
+                             samples=args.samples)
     check_writable(args.out, SWEEP_FILES, args.force)
+    validation = None
+    if args.validate:  # refuse before planning, not after
+        from .validate import VALIDATION_FILES
+
+        validation = _validation_config(args)
+        check_writable(args.out, VALIDATION_FILES, args.force)
     dtype = jnp.float64 if args.float64 else jnp.float32
-    sweep = run_sweep(args.hand, args.object, config, method=args.method, scale=args.scale, dtype=dtype,
-                      progress=not args.quiet)
+    sweep = run_sweep(args.hand, args.object, config, method=args.method, scale=args.scale, name=args.name,
+                      dtype=dtype, progress=not args.quiet)
     paths = write_sweep(sweep, args.out, force=args.force)
     summary = sweep.summary
     print(f"{summary['hand']['name']} x {summary['object']['name']} ({summary['method']}, {summary['poses']} poses): "
@@ -40,6 +79,8 @@ def cmd_sweep(args) -> int:
           f"{summary['timing']['wall_s_plan_without_compile']:.2f} s planning + {summary['timing']['compile_s']:.2f} s compile")
     for path in paths:
         print(f"wrote {path}")
+    if validation is not None:
+        _run_validation(args.out, validation, args)
     return 0
 
 
@@ -50,9 +91,9 @@ def cmd_gpis(args) -> int:
 
     from .config import apply_overrides, load_config
 
-    config = apply_overrides(load_config(args.config), seed=args.seed)
+    config = apply_overrides(load_config(args.config), seed=args.seed, samples=args.samples)
     check_writable(args.out, GPIS_FILES, args.force)
-    report = gpis_report(args.object, config.gpis, scale=args.scale, resolution=args.resolution)
+    report = gpis_report(args.object, config.gpis, scale=args.scale, resolution=args.resolution, name=args.name)
     for path in write_gpis_report(report, args.out, force=args.force):
         print(f"wrote {path}")
     f = report.summary["fidelity"]
@@ -98,10 +139,73 @@ def cmd_tables(args) -> int:
     from .tables import check_tables_writable, compute_tables, table_configs, write_tables, PAPER_OBJECTS
 
     check_tables_writable(args.out, args.force)
-    configs = table_configs(args.config, poses=args.poses, max_steps=args.max_steps)
+    configs = table_configs(args.config, poses=args.poses, max_steps=args.max_steps, samples=args.samples)
     tables = compute_tables(args.objects or PAPER_OBJECTS, configs, progress=not args.quiet)
     write_tables(tables, args.out, force=args.force)
     print(tables.markdown)
+    return 0
+
+
+def _validation_config(args):
+    import dataclasses
+
+    from .config import load_config
+
+    config = load_config(args.config).validation
+    overrides = {key: value for key, value in (("tests", getattr(args, "tests", None)),
+                                               ("grasps", getattr(args, "grasps", None)),
+                                               ("backend", getattr(args, "backend", None)),
+                                               ("threads", getattr(args, "threads", None))) if value is not None}
+    config = dataclasses.replace(config, **overrides)
+    config.validate("validation")
+    return config
+
+
+def _run_validation(sweep_dir, config, args) -> None:
+    from .validate import validate_sweep, write_validation
+
+    run = validate_sweep(sweep_dir, config, limit=getattr(args, "limit", None), hand_spec=getattr(args, "hand_spec", None),
+                         scale=getattr(args, "scale", None), progress=not args.quiet)
+    paths = write_validation(run, sweep_dir, force=args.force)
+    document = run.document
+    feasible, converged = document["by_group"]["feasible"], document["by_group"]["converged"]
+
+    def share(group, key):
+        value = group[key]
+        return "-" if value is None else f"{100 * value:.1f}%"
+
+    print(f"{document['hand']['name']} x {document['object']['name']}: {document['validated']} grasps validated "
+          f"({', '.join(document['tests'])}) in {document['timing']['wall_s']:.1f} s "
+          f"({document['timing']['grasps_per_s']:.2f} grasps/s, {document['timing']['backend']}, "
+          f"{document['timing']['threads']} thread(s)); held among feasible {share(feasible, 'held_rate')} "
+          f"(A lift {share(feasible, 'held_lift_rate')}, B push {share(feasible, 'held_push_rate')}; "
+          f"{feasible['validated']} grasps), among converged {share(converged, 'held_rate')} "
+          f"({converged['validated']} grasps); outcomes {document['by_group']['validated']['outcomes']}")
+    for path in paths:
+        print(f"wrote {path}")
+
+
+def cmd_validate(args) -> int:
+    from gpis_jax.files import check_writable
+
+    from .validate import VALIDATION_FILES
+
+    config = _validation_config(args)
+    check_writable(args.input, VALIDATION_FILES, args.force)
+    _run_validation(args.input, config, args)
+    return 0
+
+
+def cmd_render(args) -> int:
+    from hands.gl_backend import choose_gl_backend
+
+    choose_gl_backend()  # before anything imports mujoco
+    from .pictures import render_grasps
+
+    path, backend, chosen = render_grasps(args.input, args.out, index=args.index, best=args.best,
+                                          hand_spec=args.hand_spec, scale=args.scale, backend=args.backend,
+                                          force=args.force)
+    print(f"wrote {path} ({backend}; poses {', '.join(str(int(k)) for k in chosen)})")
     return 0
 
 
@@ -115,10 +219,13 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--poses", type=int, default=None, help="number of initial palm poses (a perfect square; default 400)")
     sweep.add_argument("--seed", type=int, default=None, help="seed of the surface sampling (default: config)")
     sweep.add_argument("--scale", type=float, default=None, help="multiply object coordinates (e.g. 0.001 for mm files)")
+    sweep.add_argument("--samples", type=int, default=None, help="GPIS surface samples (default: [gpis] num_samples = 60)")
+    sweep.add_argument("--name", default=None, help="object name in the results (default: the file stem, or its folder for generic stems)")
     sweep.add_argument("--method", choices=("attractor", "baseline"), default="attractor")
     sweep.add_argument("--max-steps", type=int, default=None, help="override [planner] max_steps")
     sweep.add_argument("--float64", action="store_true", help="plan in float64 (default float32)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.add_argument("--validate", action="store_true", help="validate the grasps in MuJoCo physics right after planning (gpis-grasp validate)")
     sweep.add_argument("--out", required=True, help="output directory")
     _add_common(sweep)
     sweep.set_defaults(run=cmd_sweep)
@@ -127,6 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     gpis.add_argument("--object", required=True)
     gpis.add_argument("--seed", type=int, default=None)
     gpis.add_argument("--scale", type=float, default=None)
+    gpis.add_argument("--samples", type=int, default=None, help="GPIS surface samples (default: [gpis] num_samples = 60)")
+    gpis.add_argument("--name", default=None, help="object name in the report (default: the file stem, or its folder for generic stems)")
     gpis.add_argument("--resolution", type=int, default=64, help="marching-cubes grid size")
     gpis.add_argument("--out", required=True)
     _add_common(gpis)
@@ -144,10 +253,38 @@ def build_parser() -> argparse.ArgumentParser:
     tables.add_argument("--poses", type=int, default=None, help="poses per sweep (a perfect square; default 400)")
     tables.add_argument("--object", action="append", dest="objects", help="object name or path (repeatable; default: the paper's three)")
     tables.add_argument("--max-steps", type=int, default=None)
+    tables.add_argument("--samples", type=int, default=None, help="GPIS surface samples of every run (default: the configs')")
     tables.add_argument("--quiet", action="store_true")
     tables.add_argument("--out", required=True)
     _add_common(tables)
     tables.set_defaults(run=cmd_tables)
+
+    validate = commands.add_parser("validate", help="validate a sweep's grasps in MuJoCo physics (lift, six-direction push)")
+    validate.add_argument("--in", dest="input", required=True, help="a sweep directory (results.json, grasps.npz)")
+    validate.add_argument("--tests", default=None, help="comma-separated: lift (test A), push (test B); default: [validation] tests")
+    validate.add_argument("--grasps", choices=("feasible", "converged", "feasible_or_converged", "all"), default=None,
+                          help="which poses to validate (default: [validation] grasps = feasible_or_converged)")
+    validate.add_argument("--limit", type=int, default=None, help="validate at most the first N selected poses")
+    validate.add_argument("--backend", choices=("rollout", "loop"), default=None, help="mujoco.rollout (threaded) or a Python loop")
+    validate.add_argument("--threads", type=int, default=None, help="rollout threads (default: every core)")
+    validate.add_argument("--hand", dest="hand_spec", default=None, help="hand spec TOML (for a sweep of a user hand)")
+    validate.add_argument("--scale", type=float, default=None, help="the sweep's --scale, if it had one")
+    validate.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_common(validate)
+    validate.set_defaults(run=cmd_validate)
+
+    render = commands.add_parser("render", help="draw planned grasps of a sweep (hand, object, contacts, normals) as a PNG")
+    render.add_argument("--in", dest="input", required=True, help="a sweep directory")
+    picked = render.add_mutually_exclusive_group(required=True)
+    picked.add_argument("--index", type=int, help="the pose index to draw")
+    picked.add_argument("--best", type=int, help="draw the N best feasible grasps (by quality), tiled")
+    render.add_argument("--out", required=True, help="output PNG file")
+    render.add_argument("--backend", choices=("auto", "mujoco", "matplotlib"), default="auto",
+                        help="MuJoCo offscreen rendering or the matplotlib drawing (auto: MuJoCo if GL works)")
+    render.add_argument("--hand", dest="hand_spec", default=None, help="hand spec TOML (for a sweep of a user hand)")
+    render.add_argument("--scale", type=float, default=None, help="the sweep's --scale, if it had one")
+    render.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    render.set_defaults(run=cmd_render)
     return parser
 
 
@@ -158,6 +295,7 @@ def main(argv=None) -> int:
     from gpis_jax.errors import GraspInputError
 
     args = build_parser().parse_args(argv)
+    enable_compilation_cache()  # after parsing: --help and bad arguments stay instant
     if getattr(args, "name_option", None):
         args.name = args.name_option
     try:

@@ -12,6 +12,8 @@ import math
 import tomllib
 from pathlib import Path
 
+import jax
+
 from gpis_jax.config import check_keys, require, section_from_dict
 from gpis_jax.errors import ConfigError
 from gpis_jax.gpis import GPISConfig
@@ -47,18 +49,30 @@ class PlannerConfig:
     attractor_spacing: float = 1.0  # attractors of different fingers keep this many fingertip widths apart (0: off, the paper)
     k_spacing: float = 0.5  # share of a spacing violation corrected per step
     opposition_gain: float = 1.0  # attractors drift so that the contact normals oppose each other (0: off, the paper)
-    attractor_init: str = "pad_normal"  # attractor start: "centre" (the paper's ray toward the interior, Fig. 4) or "pad_normal" (first along the pad normal)
+    attractor_init: str = "opposed"  # attractor start: "centre" (the paper's ray toward the interior, Fig. 4), "pad_normal" (first along the pad normal) or "opposed" (pad_normal, and the opposing finger's on the far side)
     palm_target: str = "interior"  # Eq. 23 pulls the fingertip centroid to: "centre" (the paper's cloud centre) or "interior" (the GPIS interior sample, inside even for curved objects)
     stall_steps: int = 100  # stall window: every this many steps the net motion since the last window is checked
     stall_distance: float = 1e-3  # stalled: hand and attractors moved less than this net over a window (m for positions, rad for joints)
     ray_samples: int = 48  # samples along the fingertip-to-centre ray of the attractor init
     bisection_steps: int = 30  # bisection refinements of the ray crossing
+    give_up_steps: int = 0  # no-progress give-up: a pose stops (reason "no_progress") when its convergence residual has not fallen below give_up_ratio x its best for this many steps (0: off)
+    give_up_ratio: float = 0.9  # progress means the residual max(position/position_tol, normal/normal_tol_deg, surface/surface_tol) fell below this share of its best so far
+
+    def enabled(self, name: str) -> bool:
+        """Whether the beyond-the-paper term ``name`` (one of :data:`SWITCHED_TERMS`) is on, i.e. its
+        gain is > 0. A static Python bool even when the gains are traced values inside ``jit``: the
+        on/off pattern is part of the config's pytree structure (it chooses code paths), the gain
+        values are its leaves (:func:`planner_config_leaves`)."""
+        switches = self.__dict__.get("_switches")
+        if switches is not None:
+            return switches[SWITCHED_TERMS.index(name)]
+        return bool(getattr(self, name) > 0)
 
     def validate(self, section: str = "planner") -> None:
         require(self.jacobian in ("geometric", "autodiff"), section, f"jacobian must be 'geometric' or 'autodiff', got {self.jacobian!r}")
         require(self.joint_limit_rule in ("paper", "one_sided"), section, f"joint_limit_rule must be 'paper' or 'one_sided', got {self.joint_limit_rule!r}")
         require(self.palm_target in ("centre", "interior"), section, f"palm_target must be 'centre' or 'interior', got {self.palm_target!r}")
-        require(self.attractor_init in ("centre", "pad_normal"), section, f"attractor_init must be 'centre' or 'pad_normal', got {self.attractor_init!r}")
+        require(self.attractor_init in ("centre", "pad_normal", "opposed"), section, f"attractor_init must be 'centre', 'pad_normal' or 'opposed', got {self.attractor_init!r}")
         require(self.max_steps >= 1, section, "max_steps must be >= 1")
         require(self.tip_clearance <= self.link_clearance, section, "tip_clearance must be <= link_clearance")
         for name in ("alpha", "beta", "k_tan", "k_nml", "collision_gain", "link_clearance", "clearance_weight", "self_collision_gain",
@@ -70,6 +84,34 @@ class PlannerConfig:
             require(getattr(self, name) > 0, section, f"{name} must be > 0")
         require(self.stall_steps >= 1, section, "stall_steps must be >= 1")
         require(self.ray_samples >= 2 and self.bisection_steps >= 0, section, "ray_samples >= 2, bisection_steps >= 0")
+        require(self.give_up_steps >= 0, section, "give_up_steps must be >= 0 (0: off)")
+        require(0 < self.give_up_ratio <= 1, section, "give_up_ratio must be in (0, 1]")
+
+
+SWITCHED_TERMS = ("collision_gain", "self_collision_gain", "attractor_spacing", "opposition_gain")
+"""Gains whose being > 0 switches a beyond-the-paper term (a code path) on: :meth:`PlannerConfig.enabled`."""
+_PLANNER_TRACED = tuple(f.name for f in dataclasses.fields(PlannerConfig) if type(f.default) is float)
+_PLANNER_STATIC = tuple(f.name for f in dataclasses.fields(PlannerConfig) if type(f.default) is not float)
+
+
+def planner_config_leaves(config: PlannerConfig):
+    """Pytree flattening of :class:`PlannerConfig`: the float fields (gains, tolerances, step limits)
+    are leaves, traced under ``jit``, so changing one does not recompile; the ints (shapes, loop
+    lengths), the strings (code paths) and the on/off pattern of :data:`SWITCHED_TERMS` are static
+    auxiliary data (a change of those compiles anew)."""
+    leaves = tuple(getattr(config, name) for name in _PLANNER_TRACED)
+    static = tuple(getattr(config, name) for name in _PLANNER_STATIC)
+    return leaves, (static, tuple(config.enabled(name) for name in SWITCHED_TERMS))
+
+
+def _planner_config_from_leaves(aux, leaves) -> PlannerConfig:
+    static, switches = aux
+    config = PlannerConfig(**dict(zip(_PLANNER_TRACED, leaves)), **dict(zip(_PLANNER_STATIC, static)))
+    object.__setattr__(config, "_switches", switches)  # not a field: eq, hash, asdict, replace ignore it
+    return config
+
+
+jax.tree_util.register_pytree_node(PlannerConfig, planner_config_leaves, _planner_config_from_leaves)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,11 +130,13 @@ class GridConfig:
 
     num_azimuth: int = 20  # azimuth samples in [0, 2 pi), 2 pi excluded
     num_polar: int = 20  # polar samples in [-pi/2, pi/2], both ends included
+    up: str = "narrow"  # palm up axis (the fingers' direction): "polar" (the paper: along e_phi) or "narrow" (across the object's narrowest extent seen from the palm)
     roll: float = 0.0  # extra rotation of the palm about its approach axis (rad)
     standoff_margin: float = 0.0  # added to the reach rule's palm distance (m)
 
     def validate(self, section: str = "grid") -> None:
         require(self.num_azimuth >= 1 and self.num_polar >= 1, section, "num_azimuth and num_polar must be >= 1")
+        require(self.up in ("polar", "narrow"), section, f"up must be 'polar' or 'narrow', got {self.up!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,6 +166,80 @@ class BaselineConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class ValidationConfig:
+    """Physics validation of planned grasps in MuJoCo (issue 10): the scene (``planners/physics.py``)
+    and the protocol (``planners/validate.py``): test A, the paper's lift (Sec. IV-D), and test B,
+    the field's six-direction disturbance test."""
+
+    tests: str = "lift,push"  # tests per grasp, comma-separated: "lift" (A: lift 10 cm under gravity, hold) and/or "push" (B: six forces, gravity off)
+    grasps: str = "feasible_or_converged"  # sweep poses validated: "feasible", "converged", "feasible_or_converged" or "all"
+    backend: str = "rollout"  # "rollout" (mujoco.rollout: threaded C++ rollouts) or "loop" (a plain Python loop over mj_step)
+    threads: int = 0  # rollout threads (0: every CPU core)
+    batch: int = 16  # grasps simulated together (each runs 1 + 7 rollouts)
+    timestep: float = 0.002  # simulation step (s; the hand MJCFs' own)
+    impratio: float = 10.0  # frictional-to-normal constraint impedance ratio of the elliptic friction cones
+    friction: float = 0.6  # sliding coefficient of friction of every contact (the paper's CoF)
+    torsional_friction: float = 0.02  # torsional friction of every contact (m): resists spinning about the normal
+    rolling_friction: float = 0.0  # rolling friction (m; acts only with condim 6)
+    condim: int = 4  # contact dimensionality: 4 (sliding + torsional) or 6 (+ rolling)
+    weld_timeconst: float = 0.01  # solref time constant of the weld that carries the palm (s)
+    servo_kp: float = 2.0  # position gain of a servo added to a hand joint whose MJCF has none (N m/rad)
+    servo_force: float = 1.0  # force limit of such an added servo (N m)
+    object_mass: float = 0.1  # object mass (kg)
+    object_density: float = 0.0  # if > 0, the mass is the mesh volume times this (kg/m^3) instead of object_mass
+    convex_tolerance: float = 0.02  # an object whose volume is within this share of its hull's collides as the hull; else CoACD pieces
+    coacd_threshold: float = 0.05  # CoACD concavity threshold (the package default)
+    coacd_max_hulls: int = 16  # most convex pieces CoACD may return (-1: no limit)
+    coacd_seed: int = 0  # CoACD seed
+    zero_level_resolution: int = 48  # marching-cubes grid of the GPIS zero level that stands in for a point-cloud object's mesh
+    pregrasp_distance: float = 0.03  # pre-grasp: the palm backed off this far along the approach axis (m)
+    open_distance: float = 0.015  # pre-grasp: each fingertip moved this far back along its pad normal (m, first order)
+    pregrasp_penetration: float = 0.01  # reject a grasp when, at pre-grasp, a hand geom is deeper in the object or two links overlap more (m)
+    approach_s: float = 0.3  # the palm moves from pre-grasp to the planned pose (s)
+    close_s: float = 0.4  # then the finger targets move from pre-grasp to planned + squeeze (s)
+    settle_s: float = 0.2  # then everything is held still before the tests (s)
+    squeeze_deg: float = 4.0  # added to the last joint of each finger, closing (deg; the paper's 4, Sec. IV-D)
+    squeeze_distance: float = 0.01  # and each finger's targets moved to push its fingertip this far into the object along the pad normal (m; the field's squeeze; 0: the paper's alone)
+    lift_height: float = 0.1  # test A: the palm is lifted this far along +z (m; the paper's 10 cm)
+    lift_s: float = 1.0  # test A: duration of the lift (s)
+    hold_s: float = 2.0  # test A: then held in the air (s)
+    gravity: float = 9.81  # test A: gravity along -z of the world frame (m/s^2); the grasp closes without gravity
+    push_s: float = 2.0  # test B: each of the six forces (+x, -x, +y, -y, +z, -z) lasts this long, from a fresh grasp (s)
+    push_force_per_kg: float = 10.0  # test B: force on the object's centre per kg of its mass (N/kg; 1 N for 0.1 kg)
+    move_tol: float = 0.05  # held: the object's centre moved less than this against its pre-grasp pose in the palm frame (m)
+    rotation_tol_deg: float = 15.0  # held: and the object rotated less than this (deg)
+    unstable_depth: float = 0.02  # a contact deeper than this at a check marks the rollout "unstable" (m)
+    check_s: float = 0.25  # rollouts are checked (finite, depth, dropped) every this long (s)
+
+    def validate(self, section: str = "validation") -> None:
+        tests = [t.strip() for t in self.tests.split(",") if t.strip()]
+        require(bool(tests) and set(tests) <= {"lift", "push"}, section,
+                f"tests must name 'lift' and/or 'push' (comma-separated), got {self.tests!r}")
+        require(self.grasps in ("feasible", "converged", "feasible_or_converged", "all"), section,
+                f"grasps must be 'feasible', 'converged', 'feasible_or_converged' or 'all', got {self.grasps!r}")
+        require(self.backend in ("rollout", "loop"), section, f"backend must be 'rollout' or 'loop', got {self.backend!r}")
+        require(self.condim in (4, 6), section, f"condim must be 4 or 6, got {self.condim}")
+        require(self.threads >= 0 and self.batch >= 1, section, "threads must be >= 0 and batch >= 1")
+        require(self.coacd_max_hulls == -1 or self.coacd_max_hulls >= 1, section, "coacd_max_hulls must be -1 or >= 1")
+        require(self.zero_level_resolution >= 8, section, "zero_level_resolution must be >= 8")
+        for name in ("timestep", "impratio", "weld_timeconst", "servo_kp", "servo_force", "object_mass", "coacd_threshold",
+                     "approach_s", "close_s", "lift_s", "hold_s", "push_s", "move_tol", "rotation_tol_deg",
+                     "unstable_depth", "check_s"):
+            require(getattr(self, name) > 0, section, f"{name} must be > 0")
+        for name in ("friction", "torsional_friction", "rolling_friction", "object_density", "convex_tolerance",
+                     "pregrasp_distance", "open_distance", "pregrasp_penetration", "settle_s", "squeeze_deg", "squeeze_distance",
+                     "lift_height", "gravity", "push_force_per_kg"):
+            require(getattr(self, name) >= 0, section, f"{name} must be >= 0")
+        require(self.check_s >= self.timestep, section, "check_s must be >= timestep")
+
+    @property
+    def test_names(self) -> tuple[str, ...]:
+        """The tests to run, in protocol order ("lift" before "push")."""
+        chosen = {t.strip() for t in self.tests.split(",")}
+        return tuple(t for t in ("lift", "push") if t in chosen)
+
+
+@dataclasses.dataclass(frozen=True)
 class Config:
     """A whole run's configuration."""
 
@@ -131,6 +249,7 @@ class Config:
     grid: GridConfig = GridConfig()
     quality: QualityConfig = QualityConfig()
     baseline: BaselineConfig = BaselineConfig()
+    validation: ValidationConfig = ValidationConfig()
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -181,11 +300,13 @@ def apply_overrides(config: Config, *, poses: int | None = None, max_steps: int 
 PAPER_METHOD = dict(collision_gain=0.0, self_collision_gain=0.0, attractor_spacing=0.0, opposition_gain=0.0,
                     attractor_init="centre", palm_target="centre")
 """The ``[planner]`` switches that turn the improvements off: the paper's method (``configs/paper.toml``)."""
+PAPER_GRID = dict(up="polar")
+"""The ``[grid]`` switches of the paper's method: the palm's up axis along e_phi (Sec. IV-B)."""
 
 
 def paper_method(config: Config) -> Config:
     """``config`` with the paper's unmodified planning method (every beyond-the-paper term off)."""
-    return _replace_section(config, "planner", **PAPER_METHOD)
+    return _replace_section(_replace_section(config, "planner", **PAPER_METHOD), "grid", **PAPER_GRID)
 
 
 def shipped_config(name: str) -> Path:

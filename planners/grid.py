@@ -6,9 +6,17 @@ Around the point-cloud centre ``c`` the azimuth ``theta`` takes ``num_azimuth`` 
 ``u = (cos phi cos theta, cos phi sin theta, sin phi)``. Poses are ordered polar-major:
 index ``i_polar * num_azimuth + i_azimuth``.
 
-Orientation: the palm faces the centre (its approach axis maps to ``-u``) and its up axis maps to
-``e_phi = (-sin phi cos theta, -sin phi sin theta, cos phi)``, the direction of increasing polar
-angle, which is defined at the poles too; ``roll`` turns the palm further about its approach axis.
+Orientation: the palm faces the centre (its approach axis maps to ``-u``). Its up axis (the
+direction the fingers extend in) maps to, by ``[grid] up``:
+- ``"polar"`` (the paper's grid): ``e_phi = (-sin phi cos theta, -sin phi sin theta, cos phi)``, the
+  direction of increasing polar angle, defined at the poles too;
+- ``"narrow"`` (beyond the paper): the object's narrowest direction as seen from the palm, the minor
+  principal axis of the surface samples projected on the plane normal to ``u`` (signed toward
+  ``e_phi``), so that the fingers close across the object's thin side and a row of parallel fingers
+  lies along its long side, as a person grasps a can from the side. Where the projection is nearly
+  isotropic (principal variances within ``ISOTROPY_RATIO``: spheres, a can seen end-on), the axis is
+  ill-defined and ``e_phi`` is kept.
+``roll`` turns the palm further about its approach axis.
 
 Distance (the paper: "the closing fingers can just reach the object"; its rule is not given).
 Ours: with the fingers in the natural posture q*, let ``d_tip`` be the largest distance of a
@@ -33,6 +41,37 @@ from hands.se3 import look_at_rotation, so3_exp
 from .config import GridConfig
 
 
+ISOTROPY_RATIO = 1.1  # "narrow": keep e_phi where the projected principal variances differ by less
+
+_finger_fk = jax.jit(finger_fk)  # module level: compiled once per hand structure, not per call
+
+
+@jax.jit
+def _orientations(direction, up, approach_palm, up_palm, roll):
+    """(B, 3, 3) palm rotations facing ``-direction`` (B, 3) with the palm up axis toward ``up`` (B, 3),
+    then turned by ``roll`` (3, 3) about the palm's own approach axis (palm frame)."""
+    return jax.vmap(lambda d, u: look_at_rotation(-d, u, approach_palm, up_palm) @ roll)(direction, up)
+
+
+def narrow_up(surface_points, centre, direction, polar_up):
+    """(B, 3) unit up axes for ``up = "narrow"`` (module docstring): per viewing direction ``u``
+    (B, 3), the minor principal axis of the samples (m, 3) projected on the plane normal to ``u``,
+    signed toward ``polar_up`` (B, 3); ``polar_up`` itself where the projection is nearly isotropic."""
+    offsets = np.asarray(surface_points, float) - np.asarray(centre, float)
+    ups = []
+    for u, fallback in zip(np.asarray(direction, float), np.asarray(polar_up, float)):
+        lateral = np.cross(u, fallback)
+        basis = np.stack([fallback, lateral])  # (2, 3), orthonormal in the plane normal to u
+        planar = offsets @ basis.T
+        values, vectors = np.linalg.eigh(np.cov(planar.T))  # ascending
+        if values[1] <= ISOTROPY_RATIO * max(values[0], 1e-18):
+            ups.append(fallback)
+            continue
+        up = vectors[:, 0] @ basis
+        ups.append(up if up @ fallback >= 0 else -up)
+    return np.asarray(ups)
+
+
 class PalmGrid(NamedTuple):
     """Initial palm poses, world frame: palm_pos (B, 3) m, palm_rot (B, 3, 3), azimuth/polar (B,) rad,
     radius (B,) m (palm distance from the centre)."""
@@ -55,7 +94,7 @@ def grid_angles(config: GridConfig):
 @full_precision
 def fingertip_standoff(hand) -> float:
     """``d_tip``: the largest fingertip distance in front of the palm along the approach axis at q* (m)."""
-    tip_pos, _ = jax.jit(finger_fk)(hand, jnp.asarray(hand.q_star))
+    tip_pos, _ = _finger_fk(hand, jnp.asarray(hand.q_star))
     return float(jnp.max(tip_pos @ jnp.asarray(hand.approach_axis)))
 
 
@@ -68,15 +107,14 @@ def palm_grid(hand, surface_points, centre, config: GridConfig = GridConfig()) -
     azimuth, polar = grid_angles(config)
     direction = np.stack([np.cos(polar) * np.cos(azimuth), np.cos(polar) * np.sin(azimuth), np.sin(polar)], 1)
     up = np.stack([-np.sin(polar) * np.cos(azimuth), -np.sin(polar) * np.sin(azimuth), np.cos(polar)], 1)
+    if config.up == "narrow":
+        up = narrow_up(surface_points, centre, direction, up)
     support = np.max((np.asarray(surface_points) - centre) @ direction.T, axis=0)
     radius = support + fingertip_standoff(hand) + config.standoff_margin
     palm_pos = np.asarray(centre) + radius[:, None] * direction
     approach_palm = jnp.asarray(hand.approach_axis, dtype=jnp.float64 if jax.config.x64_enabled else jnp.float32)
     up_palm = jnp.asarray(hand.up_axis, dtype=approach_palm.dtype)
     roll = so3_exp(approach_palm * config.roll)  # turn about the palm's own approach axis
-
-    def orientation(d, u):
-        return look_at_rotation(-d, u, approach_palm, up_palm) @ roll
-
-    palm_rot = np.asarray(jax.jit(jax.vmap(orientation))(jnp.asarray(direction, approach_palm.dtype), jnp.asarray(up, approach_palm.dtype)))
+    palm_rot = np.asarray(_orientations(jnp.asarray(direction, approach_palm.dtype), jnp.asarray(up, approach_palm.dtype),
+                                        approach_palm, up_palm, roll))
     return PalmGrid(palm_pos=palm_pos, palm_rot=palm_rot, azimuth=azimuth, polar=polar, radius=radius)

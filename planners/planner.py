@@ -15,12 +15,31 @@ of its attractor, its normal within ``normal_tol_deg`` of ``-n_att``, and every 
 ``surface_tol`` of the zero level), ``STALLED`` (the hand and the attractors moved less than
 ``stall_distance`` net over the last ``stall_steps`` steps: a local minimum, Sec. III-D3; measuring
 the net motion over a window also catches plans that chatter in place, e.g. against a joint limit)
+``NO_PROGRESS`` (only with ``give_up_steps > 0``, off by default: the pose's convergence residual
+``r = max_i max(position_error_i / position_tol, normal_error_i / normal_tol, surface_error_i / surface_tol)``,
+which is < 1 exactly when the convergence test passes, has not fallen below ``give_up_ratio`` times its
+best value so far for ``give_up_steps`` steps: a pose that still moves, so is not ``STALLED``, but gets
+no closer to converging; counted as a failure like ``MAX_STEPS``, which it anticipates)
 or ``MAX_STEPS``. A safety net: a step whose result is not finite is discarded and the pose
 stops with ``NUMERICAL`` (counted as a failure), so no NaN/inf ever reaches the results.
 
 Batching: :func:`advance` steps a whole batch (``vmap`` of :func:`plan_step`) inside one
 ``lax.while_loop`` until every pose is done or ``num_steps`` steps have run. :func:`plan` calls it in
 chunks so that a progress bar can follow the batch; the chunking does not change the results.
+
+Compilation: the config is a pytree (``planners.config.planner_config_leaves``): its float gains and
+tolerances are traced, so a plan with other gains reuses the compiled loop; only the ints (shapes,
+loop lengths), the strings and the on/off pattern of the beyond-the-paper terms
+(:meth:`PlannerConfig.enabled`) are static. :func:`plan` compiles one loop per (problem structure,
+batch bucket, dtype, chunk length) ahead of time into a module-level cache (``_COMPILED``), which
+times the compilation apart from the run.
+
+Stragglers: at a chunk boundary :func:`plan` compacts the batch (``compact=True``): when the poses
+still running fit a power-of-two bucket at most ``1 / COMPACT_FACTOR`` of the current batch, the
+finished poses leave and the survivors are re-packed into that bucket (padded with a finished,
+frozen pose), so each compaction cuts the work per iteration at least ``COMPACT_FACTOR`` times and at
+most ``log2(B) / log2(COMPACT_FACTOR) + 1`` loop shapes compile. Each pose's trajectory does not
+depend on its batch (the step is vmapped), so compaction changes no result.
 """
 
 from __future__ import annotations
@@ -44,9 +63,10 @@ from .clearance import clearance_points, clearance_rows
 from .config import PlannerConfig
 from .ik import ik_velocity, task_deviation
 
-RUNNING, CONVERGED, STALLED, MAX_STEPS, NUMERICAL = 0, 1, 2, 3, 4
+RUNNING, CONVERGED, STALLED, MAX_STEPS, NUMERICAL, NO_PROGRESS = 0, 1, 2, 3, 4, 5
 REASONS = {RUNNING: "running", CONVERGED: "converged", STALLED: "stalled", MAX_STEPS: "max_steps",
-           NUMERICAL: "numerical_failure"}
+           NUMERICAL: "numerical_failure", NO_PROGRESS: "no_progress"}
+COMPACT_FACTOR = 4  # plan() re-packs the survivors when they fit a bucket <= 1/COMPACT_FACTOR of the batch
 
 
 class PlannerState(NamedTuple):
@@ -55,7 +75,8 @@ class PlannerState(NamedTuple):
     palm_pos (3,) m and palm_rot (3, 3), world frame; q (dof,) rad; attractors (n, 3) m, world;
     steps: planning steps taken; done; reason (see module); window_palm_pos, window_q,
     window_attractors: the state at the start of the current stall window; position_error (n,) m; normal_error (n,) rad; surface_error (n,) m: the last measured
-    deviations (at the final state once done).
+    deviations (at the final state once done); best_residual (): the smallest convergence residual
+    (module docstring, dimensionless) that counted as progress, best_step: the step it was measured at.
     """
 
     palm_pos: jax.Array
@@ -71,6 +92,8 @@ class PlannerState(NamedTuple):
     position_error: jax.Array
     normal_error: jax.Array
     surface_error: jax.Array
+    best_residual: jax.Array
+    best_step: jax.Array
 
 
 class Problem(NamedTuple):
@@ -104,9 +127,11 @@ def fingertip_width(spheres: SelfCollisionSpheres, hand):
 def init_state(problem: Problem, palm_pos, palm_rot, q, config: PlannerConfig) -> PlannerState:
     """The state before the first step: attractors placed by the ray rule (Fig. 4)."""
     tip_pos, tip_normal = fingertip_frames(problem.hand, palm_pos, palm_rot, q)
-    pad = tip_normal if config.attractor_init == "pad_normal" else None
+    pad = tip_normal if config.attractor_init in ("pad_normal", "opposed") else None
     attractors = jax.vmap(lambda tip, n: att.init_attractor(problem.gpis, tip, problem.surface_points, config, n))(
         tip_pos, pad)
+    if config.attractor_init == "opposed":
+        attractors = att.oppose_attractors(problem.gpis, attractors, tip_normal, config)
     n = tip_pos.shape[0]
     dtype = tip_pos.dtype
     return PlannerState(
@@ -114,6 +139,7 @@ def init_state(problem: Problem, palm_pos, palm_rot, q, config: PlannerConfig) -
         steps=jnp.zeros((), jnp.int32), done=jnp.zeros((), bool), reason=jnp.zeros((), jnp.int32),
         window_palm_pos=palm_pos, window_q=q, window_attractors=attractors, position_error=jnp.full((n,), jnp.inf, dtype),
         normal_error=jnp.full((n,), jnp.pi, dtype), surface_error=jnp.full((n,), jnp.inf, dtype),
+        best_residual=jnp.full((), jnp.inf, dtype), best_step=jnp.zeros((), jnp.int32),
     )
 
 
@@ -148,8 +174,14 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
         & jnp.all(surface_error < config.surface_tol)
     )
 
+    # convergence residual (module docstring): < 1 exactly when the test above passes
+    residual = jnp.max(jnp.maximum(jnp.maximum(position_error / config.position_tol,
+                                               normal_error / jnp.deg2rad(config.normal_tol_deg)),
+                                   surface_error / config.surface_tol))
+    progressed = residual < config.give_up_ratio * state.best_residual
+
     rows = None
-    if config.collision_gain > 0 or config.self_collision_gain > 0:
+    if config.enabled("collision_gain") or config.enabled("self_collision_gain"):
         rows = clearance_rows(hand, problem.clearance_points, problem.spheres, gpis, state.palm_pos, state.palm_rot, state.q, config)
     palm_target = gpis.interior if config.palm_target == "interior" else gpis.centre
     velocity = ik_velocity(
@@ -160,9 +192,9 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
     palm_pos, palm_rot = integrate_palm_pose(state.palm_pos, state.palm_rot, velocity[:6])
     palm_rot = orthonormalize(palm_rot)
     q = jnp.clip(state.q + velocity[6:], hand.q_lower, hand.q_upper)
-    bias = att.opposition_bias(surface.normal, config) if config.opposition_gain > 0 else None
+    bias = att.opposition_bias(surface.normal, config) if config.enabled("opposition_gain") else None
     push = None
-    if config.attractor_spacing > 0:
+    if config.enabled("attractor_spacing"):
         spacing = config.attractor_spacing * fingertip_width(problem.spheres, hand)
         push = config.k_spacing * att.spacing_push(state.attractors, spacing)
     attractor_step = jax.vmap(lambda s, n, b, p: att.attractor_velocity(s, n, config, b, p))(
@@ -177,7 +209,10 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
     ]))
     stalled = window_end & (net_motion < config.stall_distance)
     capped = steps >= config.max_steps
-    reason = jnp.where(converged, CONVERGED, jnp.where(stalled, STALLED, jnp.where(capped, MAX_STEPS, RUNNING)))
+    best_step = jnp.where(progressed, state.steps, state.best_step)
+    gave_up = (steps - best_step >= config.give_up_steps) if config.give_up_steps > 0 else jnp.zeros((), bool)
+    reason = jnp.where(converged, CONVERGED, jnp.where(stalled, STALLED, jnp.where(
+        gave_up, NO_PROGRESS, jnp.where(capped, MAX_STEPS, RUNNING))))
     moved = PlannerState(
         palm_pos=jnp.where(converged, state.palm_pos, palm_pos),
         palm_rot=jnp.where(converged, state.palm_rot, palm_rot),
@@ -190,6 +225,7 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
         window_q=jnp.where(window_end, q, state.window_q),
         window_attractors=jnp.where(window_end, attractors, state.window_attractors),
         position_error=position_error, normal_error=normal_error, surface_error=surface_error,
+        best_residual=jnp.where(progressed, residual, state.best_residual), best_step=best_step,
     )
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in (moved.palm_pos, moved.palm_rot, moved.q, moved.attractors)]))
     failed = state._replace(done=jnp.ones((), bool), reason=jnp.asarray(NUMERICAL, jnp.int32), steps=steps)
@@ -224,13 +260,41 @@ def trace(state: PlannerState, problem: Problem, config: PlannerConfig, num_step
     return jax.lax.scan(lambda s, _: plan_step(s, problem, config), state, None, length=num_steps)
 
 
-_init_batch = jax.jit(
-    lambda problem, palm_pos, palm_rot, q, config: jax.vmap(
-        lambda p, r, qq: init_state(problem, p, r, qq, config))(palm_pos, palm_rot, q),
-    static_argnums=(4,),
-)
-_advance = jax.jit(advance, static_argnums=(2, 3))
-_trace = jax.jit(trace, static_argnums=(2, 3))
+def _init_batch_fn(problem, palm_pos, palm_rot, q, config):
+    return jax.vmap(lambda p, r, qq: init_state(problem, p, r, qq, config))(palm_pos, palm_rot, q)
+
+
+# Module-level jits; the config is a traced pytree argument (its gains are leaves), only the loop
+# lengths are static.
+_init_batch = jax.jit(_init_batch_fn)
+_advance = jax.jit(advance, static_argnums=(3,))
+_trace = jax.jit(trace, static_argnums=(3,))
+_COMPILED: dict = {}  # (structure, avals, chunk, flags) -> compiled advance; see compiled_advance
+_COMPILED_MAX = 32
+
+
+def _abstract_key(tree) -> tuple:
+    """Hashable structure + (shape, dtype, weak) of every leaf: what a compiled function is specialised to."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return treedef, tuple((np.shape(x), jnp.result_type(x).name, isinstance(x, (bool, int, float, complex)))
+                          for x in leaves)
+
+
+def compiled_advance(states: PlannerState, problem: Problem, config: PlannerConfig, num_steps: int):
+    """``(compiled, compile_s)``: :func:`advance` compiled for these shapes, the config's static part
+    and ``num_steps``, from a module-level cache (``compile_s`` is 0 on a hit). Call it as
+    ``compiled(states, problem, config)``; any config with the same static part fits."""
+    key = (_abstract_key((states, problem, config)), int(num_steps), jax.config.jax_enable_x64,
+           str(jax.config.jax_default_matmul_precision))
+    compiled = _COMPILED.get(key)
+    if compiled is not None:
+        return compiled, 0.0
+    started = time.perf_counter()
+    compiled = _advance.lower(states, problem, config, int(num_steps)).compile()
+    if len(_COMPILED) >= _COMPILED_MAX:
+        _COMPILED.pop(next(iter(_COMPILED)))
+    _COMPILED[key] = compiled
+    return compiled, time.perf_counter() - started
 
 
 @full_precision
@@ -244,35 +308,80 @@ def initial_states(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, 
     return _init_batch(problem, palm_pos, palm_rot, jnp.asarray(q, dtype), config)
 
 
+def _bucket(count: int) -> int:
+    """The smallest power of two >= ``count`` (>= 1)."""
+    return 1 << max(int(count) - 1, 0).bit_length()
+
+
 @full_precision
-def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, progress=None, chunk_steps: int = 100):
+def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, progress=None, chunk_steps: int = 100,
+         compact: bool = True):
     """Plan from every palm pose of a batch in one vmapped run.
 
     ``progress``: an optional callable ``progress(num_done, steps_run)`` called after each chunk of
-    ``chunk_steps`` steps (one jitted call each; the chunk size does not change the results).
-    Returns ``(final_states, timing)`` with timing = dict(compile_s, run_s, iterations): the loop
-    iterations run, each of which steps all B poses (finished ones frozen).
+    ``chunk_steps`` steps (one compiled call each; the chunk size does not change the results).
+    ``compact``: at chunk boundaries, re-pack the poses still running into a smaller power-of-two
+    bucket (module docstring; changes no result, only the work per iteration).
+    Returns ``(final_states, timing)`` with timing = dict(compile_s, run_s, iterations, pose_steps,
+    compiles, buckets): ``compile_s`` the time spent compiling loops not yet in the module cache
+    (``compiles`` of them; a first call of the initial-state jit counts whole as compile time), ``run_s``
+    the rest (initial states, loop and compaction), ``iterations`` the loop iterations run, ``pose_steps`` the sum over
+    iterations of the batch rows stepped (finished but not compacted poses included), ``buckets``
+    the batch sizes run.
     """
-    started = time.perf_counter()
-    states = initial_states(problem, palm_pos, palm_rot, config, q)
     if chunk_steps < 1:
         raise ValueError(f"chunk_steps must be >= 1, got {chunk_steps}")
+    started, cached = time.perf_counter(), _init_batch._cache_size()
+    states = jax.block_until_ready(initial_states(problem, palm_pos, palm_rot, config, q))
+    init_s = time.perf_counter() - started
+    init_compiled = _init_batch._cache_size() > cached  # then init_s is mostly its compilation
     chunk = min(int(chunk_steps), config.max_steps)
-    compiled = _advance.lower(states, problem, config, chunk).compile()
-    jax.block_until_ready(states)
-    compile_s = time.perf_counter() - started
-    run_started = time.perf_counter()
-    iterations = 0
+    compiled, compile_s = compiled_advance(states, problem, config, chunk)
+    compiles = int(compile_s > 0) + int(init_compiled)
+    if init_compiled:
+        compile_s, init_s = compile_s + init_s, 0.0
+    total = int(states.done.shape[0])
+    final = None  # host copy of the whole batch, written back at each compaction
+    slots = np.arange(total)  # pose index of each row of the running batch; -1: padding
+    run_s, iterations, pose_steps, buckets = init_s, 0, 0, [total]
     while iterations < config.max_steps:
-        states, ran = compiled(states, problem)
-        iterations += int(ran)
-        done = int(jnp.sum(states.done))
+        run_started = time.perf_counter()
+        states, ran = compiled(states, problem, config)
+        ran = int(ran)
+        iterations += ran
+        pose_steps += ran * len(slots)
+        done = np.asarray(states.done)
+        run_s += time.perf_counter() - run_started
+        num_done = total - int(np.sum(~done[slots >= 0]))
         if progress is not None:
-            progress(done, iterations)
-        if done == states.done.shape[0] or int(ran) < chunk:
+            progress(num_done, iterations)
+        if num_done == total or ran < chunk:
             break
+        running = np.flatnonzero(~done)
+        bucket = _bucket(len(running))
+        if compact and bucket * COMPACT_FACTOR <= len(slots):
+            host = jax.tree_util.tree_map(np.asarray, states)
+            if final is None:
+                final = jax.tree_util.tree_map(np.copy, host)
+            keep = slots >= 0
+            for whole, part in zip(final, host):
+                whole[slots[keep]] = part[keep]
+            rows = np.concatenate([running, np.full(bucket - len(running), np.flatnonzero(done)[0])])
+            slots = np.where(np.arange(bucket) < len(running), slots[rows], -1)
+            states = jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf[rows]), host)
+            compiled, seconds = compiled_advance(states, problem, config, chunk)
+            compile_s += seconds
+            compiles += int(seconds > 0)
+            buckets.append(bucket)
     jax.block_until_ready(states)
-    return states, {"compile_s": compile_s, "run_s": time.perf_counter() - run_started, "iterations": iterations}
+    if final is not None:
+        host = jax.tree_util.tree_map(np.asarray, states)
+        keep = slots >= 0
+        for whole, part in zip(final, host):
+            whole[slots[keep]] = part[keep]
+        states = jax.tree_util.tree_map(jnp.asarray, final)
+    return states, {"compile_s": compile_s, "run_s": run_s, "iterations": iterations, "pose_steps": pose_steps,
+                    "compiles": compiles, "buckets": buckets}
 
 
 @full_precision

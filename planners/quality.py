@@ -530,7 +530,7 @@ def epsilon_jax(
 _epsilon_batch = jax.jit(
     jax.vmap(lambda p, n, c, s, d, mu, edges: epsilon_jax(p, n, c, s, mu=mu, num_edges=edges, directions=d),
              in_axes=(0, 0, None, None, None, None, None)),
-    static_argnums=(5, 6),
+    static_argnums=(6,),
 )
 
 
@@ -538,11 +538,14 @@ def epsilon_batch(contact_points, inward_normals, centre, torque_scale, config: 
     """Ferrari-Canny epsilon (B,) of a batch of grasps: contact_points, inward_normals (B, n, 3),
     centre (3,), torque_scale () in metres; ``[quality]`` friction and edges from ``config``.
 
-    One module-level jitted function (compiled once per shape and (friction, edges)), in the dtype
-    of ``contact_points``.
+    One module-level jitted function, in the dtype of ``contact_points``: compiled once per shape and
+    number of cone edges (static: it sets the wrench count); the friction coefficient is traced, so
+    another ``friction`` does not recompile.
     """
+    _check_parameters(torque_scale, config.friction, config.num_edges)
     points = jnp.asarray(contact_points)
     dtype = points.dtype
     directions = jnp.asarray(_default_directions(DEFAULT_NUM_DIRECTIONS), dtype)
     return _epsilon_batch(points, jnp.asarray(inward_normals, dtype), jnp.asarray(centre, dtype),
-                          jnp.asarray(torque_scale, dtype), directions, float(config.friction), int(config.num_edges))
+                          jnp.asarray(torque_scale, dtype), directions, jnp.asarray(config.friction, dtype),
+                          int(config.num_edges))

@@ -180,20 +180,26 @@ def result_rates(result: GraspResult) -> dict:
 
 def results_document(result: GraspResult, *, hand, object_name: str, object_source: str, method: str,
                      fit_report: gp.FitReport, torque_scale_m: float, timing: dict, device: str,
-                     dtype: str, config: Config, penetration_source: str = "gpis") -> dict:
+                     dtype: str, config: Config, penetration_source: str = "gpis",
+                     fidelity: dict | None = None, object_spec: str | None = None,
+                     scale: float | None = None) -> dict:
     """The ``results.json`` schema: what was planned, how it went, how long it took, with what config.
 
     ``timing``: ``wall_s_total``, ``run_s`` (planning without compile), ``compile_s``, ``iterations``.
+    ``fidelity``: the GPIS's errors at held-out surface samples and the guard's verdict
+    (:func:`gpis_jax.fidelity.fidelity_guard`), written as ``gpis_fidelity`` (null if not measured).
     """
     batch = len(result.converged)
     iterations = max(timing["iterations"], 1)
     return {
         "hand": {"name": hand.name, "dof": int(hand.dof), "fingers": list(hand.finger_names)},
-        "object": {"name": object_name, "source": str(object_source)},
+        "object": {"name": object_name, "source": str(object_source),
+                   "spec": None if object_spec is None else str(object_spec), "scale": scale},
         "method": method,
         **result_rates(result),
         "penetration_source": penetration_source,
         "gpis": dataclasses.asdict(fit_report),
+        "gpis_fidelity": fidelity,
         "torque_scale_m": torque_scale_m,
         "timing": {
             "wall_s_total": timing["wall_s_total"],

@@ -22,6 +22,7 @@ import numpy as np
 
 from gpis_jax import files
 from gpis_jax import gpis as gp
+from gpis_jax.fidelity import fidelity_guard
 from gpis_jax.mesh_distance import MeshDistance
 from gpis_jax.pipeline import fit_object
 from hands.kinematics import load_hand
@@ -55,16 +56,21 @@ def device_description() -> str:
 
 
 def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, method: str = "attractor",
-              scale: float | None = None, dtype=jnp.float32, progress: bool = True, chunk_steps: int = 100) -> Sweep:
+              scale: float | None = None, name: str | None = None, dtype=jnp.float32, progress: bool = True,
+              chunk_steps: int = 100) -> Sweep:
     """Plan from every pose of the grid in one batched run and evaluate the grasps (no files).
 
     ``method``: ``"attractor"`` (the paper's planner) or ``"baseline"`` (joint-space search).
-    ``progress``: show a progress bar, updated every ``chunk_steps`` planning steps.
+    ``progress``: show a progress bar, updated every ``chunk_steps`` planning steps. ``name``: the
+    object's name in the results (default: the built-in's name, or the file's; see ``object_name``).
+    The GPIS is first measured at held-out surface samples (``fidelity_guard``: written to
+    ``results.json`` as ``gpis_fidelity``; a warning suggests ``--samples N`` when the fit is poor).
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     started = time.perf_counter()
-    model, fit_report, samples, source = fit_object(object_spec, config.gpis, scale=scale)
+    model, fit_report, samples, source = fit_object(object_spec, config.gpis, scale=scale, name=name)
+    fidelity = fidelity_guard(model, source, config.gpis)
     model = model.astype(dtype)
     hand = load_hand(hand_spec)
     grid = palm_grid(hand, samples.points, np.asarray(model.centre), config.grid)
@@ -98,7 +104,8 @@ def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, me
         result, hand=hand, object_name=source.name, object_source=source.source, method=method,
         fit_report=fit_report, torque_scale_m=torque_scale(problem.surface_points, problem.gpis.centre),
         timing=timing, device=device_description(), dtype=jnp.dtype(dtype).name, config=config,
-        penetration_source="mesh" if mesh_distance is not None else "gpis")
+        penetration_source="mesh" if mesh_distance is not None else "gpis", fidelity=fidelity,
+        object_spec=str(object_spec), scale=scale)
     return Sweep(summary=summary, result=result, grid=grid, gpis=model, hand=hand,
                  surface_points=np.asarray(samples.points))
 

@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 from gpis_jax import files
 from gpis_jax.errors import ConfigError
+from gpis_jax.objects import object_name
 
 from .config import Config, apply_overrides, load_config, paper_method, shipped_config
 from .sweep import SWEEP_FILES, Sweep, run_sweep, write_sweep
@@ -47,21 +48,23 @@ class Tables(NamedTuple):
     configs: dict
 
 
-def table_configs(config_path=None, *, poses: int | None = None, max_steps: int | None = None) -> dict:
+def table_configs(config_path=None, *, poses: int | None = None, max_steps: int | None = None,
+                  samples: int | None = None) -> dict:
     """The config of each table: ``config_path`` for all of them if given, else the shipped
-    ``configs/table{1,2,3}.toml`` (a missing one is an error); then the overrides."""
+    ``configs/table{1,2,3}.toml`` (a missing one is an error); then the overrides (``samples``:
+    ``[gpis] num_samples``)."""
     configs = {}
     for name in TABLE_NAMES:
         if config_path is not None:
             config = load_config(config_path)
         else:
             config = load_config(shipped_config(name))  # a missing one is a ConfigError
-        configs[name] = apply_overrides(config, poses=poses, max_steps=max_steps)
+        configs[name] = apply_overrides(config, poses=poses, max_steps=max_steps, samples=samples)
     return configs
 
 
 def run_name(hand: str, obj: str, method: str, variant: str = "improved") -> str:
-    return f"{hand}_{Path(obj).stem}_{method}" + ("" if method == "baseline" else f"_{variant}")
+    return f"{hand}_{object_name(obj)}_{method}" + ("" if method == "baseline" else f"_{variant}")
 
 
 def _row(ours: dict, paper: dict | None, fmt) -> list[str]:
@@ -105,7 +108,7 @@ def compute_tables(objects=PAPER_OBJECTS, configs: dict | None = None, *, progre
     """Run every sweep the tables need (each distinct one once) and build the tables. Writes nothing."""
     configs = configs or table_configs()
     objects = tuple(objects)
-    labels = tuple(Path(o).stem for o in objects)
+    labels = tuple(object_name(o) for o in objects)
     cache: dict = {}
     runs: dict[str, Sweep] = {}
 
@@ -171,7 +174,7 @@ def compute_tables(objects=PAPER_OBJECTS, configs: dict | None = None, *, progre
     for (hand, obj, method, variant, _), sweep in cache.items():
         facts = run_facts(sweep.summary)
         per_run.append({"hand": hand, "object": obj, "method": method, "variant": variant, **facts})
-        md.append(f"| {hand} | {Path(obj).stem} | {method if method == 'baseline' else f'{method} ({variant})'} | {_percent(facts['converged_rate'])} | {_percent(facts['feasible_rate'])} "
+        md.append(f"| {hand} | {object_name(obj)} | {method if method == 'baseline' else f'{method} ({variant})'} | {_percent(facts['converged_rate'])} | {_percent(facts['feasible_rate'])} "
                   f"| {facts['quality_mean_feasible']:.4f} | {facts['median_steps_converged']} | {facts['us_per_pose_step']:.1f} "
                   f"| {facts['wall_s_plan']:.1f} | {facts['compile_s']:.1f} |")
     md.append(f"\nDevice: {per_run[0]['device'] if per_run else '?'}\n")

@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from gpis_jax.errors import HandSpecError
+from gpis_jax.errors import HandSpecError, OptionError
 from gpis_jax.safe_math import skew
 from hands.kinematics import (
     builtin_hands, describe_hand, fingertip_frames, forward, hand_jacobian, link_points, load_hand,
@@ -223,7 +223,7 @@ def test_jacobian_matches_mj_jac_site_and_eq50(hands, batches, name):
 def test_geometric_jacobian_equals_the_autodiff_one(hands, batches, name):
     batch = batches[name]
     np.testing.assert_allclose(batch["jac_geometric"], batch["jac"], atol=1e-12)
-    with pytest.raises(ValueError, match="methods: autodiff, geometric"):
+    with pytest.raises(OptionError, match="methods: autodiff, geometric"):
         hand_jacobian(hands[name], jnp.zeros(3), jnp.eye(3), hands[name].q_star, method="numeric")
 
 
@@ -448,5 +448,5 @@ def test_render_matplotlib_fallback_writes_a_png(hands, tmp_path):
                           backend="matplotlib", width=320, height=240)
     assert backend == "matplotlib"
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 5000
-    with pytest.raises(ValueError, match="type 'cone' unknown"):
+    with pytest.raises(OptionError, match="type 'cone' unknown"):
         render_hand(hand, out, extra_geoms=[{"type": "cone"}], backend="matplotlib")

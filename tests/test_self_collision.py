@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from gpis_jax.errors import OptionError
 from hands import collision
 from hands.collision import (
     build_self_collision, describe_self_collision, pair_distances, self_penetration_mujoco, sphere_centres_world,
@@ -304,9 +305,9 @@ def test_self_penetration_mujoco_is_fast_and_checks_shapes(hands):
     assert time.perf_counter() - start < 1.0
     assert depth.shape == (400,) and len(worst) == 400 and np.all(depth >= 0)
     assert hand.mj_model.geom_contype[1] == 2  # the hand's own model is untouched
-    with pytest.raises(ValueError, match="shape"):
+    with pytest.raises(OptionError, match="shape"):
         self_penetration_mujoco(hand, q[:, :3])
-    with pytest.raises(ValueError, match="bodies: world, palm"):
+    with pytest.raises(OptionError, match="bodies: world, palm"):
         self_penetration_mujoco(hand, q[:2], exclude=[("palm", "nonsense")])
 
 

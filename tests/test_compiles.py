@@ -1,0 +1,145 @@
+"""Compilation: gains are traced (no recompile for other values), compaction and the give-up rule.
+
+Compilations are counted with JAX's monitoring events (one ``backend_compile`` event per XLA
+compilation, eager op-by-op ones included), so a test fails if anything at all compiles anew.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gpis_jax import gpis as gp
+from gpis_jax.objects import load_object, sample_surface
+from hands.kinematics import load_hand
+from planners import planner as pl
+from planners.config import GridConfig, PlannerConfig, QualityConfig, planner_config_leaves
+from planners.grid import palm_grid
+from planners.quality import _epsilon_batch, epsilon_batch
+
+_COMPILES: list = []
+jax.monitoring.register_event_duration_secs_listener(
+    lambda name, seconds, **_: _COMPILES.append(seconds) if name == "/jax/core/compile/backend_compile_duration" else None)
+
+
+def compiles_during(function, *args, **kwargs):
+    """``(output, number of XLA compilations while running it)``."""
+    before = len(_COMPILES)
+    output = jax.block_until_ready(function(*args, **kwargs))
+    return output, len(_COMPILES) - before
+
+
+CONFIG = PlannerConfig(max_steps=60)
+OTHER_GAINS = dict(alpha=0.45, beta=0.07, k_tan=0.4, k_nml=0.6, collision_gain=0.6, normal_tol_deg=12.0,
+                   position_tol=0.0025, max_joint_step=0.04, opposition_gain=0.8)
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    hand = load_hand("dora")
+    samples = sample_surface(load_object("sphere"), count=60, seed=0)
+    model, _ = gp.fit(samples.points, samples.normals)
+    problem = pl.make_problem(hand, model, samples.points, jnp.float64)
+    grid = palm_grid(hand, samples.points, np.asarray(problem.gpis.centre), GridConfig(num_azimuth=4, num_polar=4))
+    return problem, grid
+
+
+def test_config_pytree_splits_gains_from_static_options():
+    leaves, (static, switches) = planner_config_leaves(CONFIG)
+    assert all(isinstance(x, float) for x in leaves) and len(leaves) > 20
+    assert CONFIG.max_steps in static and CONFIG.jacobian in static and CONFIG.attractor_init in static
+    assert switches == (True, True, True, True)
+    off = dataclasses.replace(CONFIG, collision_gain=0.0)
+    assert jax.tree_util.tree_structure(off) != jax.tree_util.tree_structure(CONFIG)  # a code path: static
+    assert jax.tree_util.tree_structure(dataclasses.replace(CONFIG, beta=0.3)) == jax.tree_util.tree_structure(CONFIG)
+    rebuilt = jax.tree_util.tree_map(lambda x: x, CONFIG)
+    assert rebuilt == CONFIG and rebuilt.enabled("opposition_gain") and not off.enabled("collision_gain")
+
+    @jax.jit
+    def switched(config):  # inside jit the gains are tracers, the switches still Python bools
+        assert isinstance(config.enabled("collision_gain"), bool)
+        return config.beta * 2.0
+
+    assert float(switched(CONFIG)) == pytest.approx(2 * CONFIG.beta)
+
+
+def test_other_gains_reuse_the_compiled_plan(sphere):
+    problem, grid = sphere
+    poses = (grid.palm_pos[:4], grid.palm_rot[:4])
+    (first, _), _ = compiles_during(pl.plan, problem, *poses, CONFIG, chunk_steps=20)
+    other = dataclasses.replace(CONFIG, **OTHER_GAINS)
+    (second, timing), count = compiles_during(pl.plan, problem, *poses, other, chunk_steps=20)
+    assert count == 0 and timing["compiles"] == 0 and timing["compile_s"] == 0.0
+    assert not np.allclose(np.asarray(first.q), np.asarray(second.q))  # the new gains did act
+    # and a traced step with the other gains equals the step with them as constants
+    reference = jax.jit(lambda s: jax.vmap(lambda x: pl.plan_step(x, problem, other)[0])(s))
+    states = pl.initial_states(problem, *poses, other)
+    for _ in range(other.max_steps):
+        states = reference(states)
+    for a, b in zip(jax.tree_util.tree_leaves(second), jax.tree_util.tree_leaves(states)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9)
+
+
+def test_traced_config_plan_equals_python_loop_of_plan_step_with_the_plain_config(sphere):
+    """float64: ``plan`` (config traced, AOT-compiled loop) vs ``plan_step`` looped in Python with the
+    config's numbers as compile-time constants: the same trajectory up to float rounding."""
+    problem, grid = sphere
+    poses = (grid.palm_pos[4:8], grid.palm_rot[4:8])
+    planned, _ = pl.plan(problem, *poses, CONFIG, chunk_steps=25, compact=False)
+    step = jax.jit(lambda s: jax.vmap(lambda x: pl.plan_step(x, problem, CONFIG)[0])(s))
+    states = pl.initial_states(problem, *poses, CONFIG)
+    for _ in range(CONFIG.max_steps):
+        states = step(states)
+    np.testing.assert_array_equal(np.asarray(planned.reason), np.asarray(states.reason))
+    np.testing.assert_array_equal(np.asarray(planned.steps), np.asarray(states.steps))
+    # constants fold and a while_loop body fuses differently from a lone jitted step; over 60 steps the
+    # discrete worst-point picks of the clearance rows amplify last-bit differences to ~1e-7 (as in
+    # test_planner.assert_states_close); a wrong gain or a mixed-up pose differs by orders more.
+    # best_residual/best_step are left out: a hysteresis record (updated when the residual drops below
+    # 0.9 x its best) whose crossing may move by a step under such rounding; the give-up test covers them.
+    def plain(s):
+        return s._replace(best_residual=None, best_step=None)
+
+    for a, b in zip(jax.tree_util.tree_leaves(plain(planned)), jax.tree_util.tree_leaves(plain(states))):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-6)
+
+
+def test_compaction_changes_no_result(sphere, monkeypatch):
+    problem, grid = sphere
+    config = PlannerConfig(max_steps=300, give_up_steps=40, give_up_ratio=1.0)  # poses finish at many steps
+    monkeypatch.setattr(pl, "COMPACT_FACTOR", 2)
+    compacted, timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, config, chunk_steps=20)
+    whole, whole_timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, config, chunk_steps=20, compact=False)
+    assert len(timing["buckets"]) > 1 and timing["buckets"][-1] < len(grid.palm_pos)  # it did compact
+    assert whole_timing["buckets"] == [len(grid.palm_pos)] and timing["pose_steps"] < whole_timing["pose_steps"]
+    np.testing.assert_array_equal(np.asarray(compacted.reason), np.asarray(whole.reason))
+    np.testing.assert_array_equal(np.asarray(compacted.steps), np.asarray(whole.steps))
+    for a, b in zip(jax.tree_util.tree_leaves(compacted), jax.tree_util.tree_leaves(whole)):
+        # each pose's step is vmapped, so its numbers hardly depend on the batch: ~1e-10 after 300 steps
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-8, atol=1e-9)
+
+
+def test_give_up_rule_stops_poses_without_progress(sphere):
+    problem, grid = sphere
+    poses = (grid.palm_pos[:4], grid.palm_rot[:4])
+    config = PlannerConfig(max_steps=80, give_up_steps=10, give_up_ratio=0.5)  # strict: most poses give up
+    states, _ = pl.plan(problem, *poses, config, chunk_steps=40)
+    reason, steps, best = (np.asarray(x) for x in (states.reason, states.steps, states.best_step))
+    gave_up = reason == pl.NO_PROGRESS
+    assert gave_up.any() and np.all(steps[gave_up] - best[gave_up] == config.give_up_steps)
+    assert np.all(steps[gave_up] < config.max_steps)
+    off, _ = pl.plan(problem, *poses, dataclasses.replace(config, give_up_steps=0), chunk_steps=40)
+    assert not np.any(np.asarray(off.reason) == pl.NO_PROGRESS)
+
+
+def test_quality_friction_is_traced():
+    rng = np.random.default_rng(0)
+    points = rng.normal(size=(5, 3, 3))
+    normals = -points / np.linalg.norm(points, axis=-1, keepdims=True)
+    first = epsilon_batch(points, normals, np.zeros(3), 2.0, QualityConfig(friction=0.6))
+    size = _epsilon_batch._cache_size()
+    second, count = compiles_during(epsilon_batch, points, normals, np.zeros(3), 2.0, QualityConfig(friction=0.3))
+    assert count == 0 and _epsilon_batch._cache_size() == size
+    assert np.all(np.asarray(second) <= np.asarray(first)) and not np.allclose(first, second)

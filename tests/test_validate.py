@@ -1,0 +1,236 @@
+"""Physics validation (issue 10): the scene is stable, the protocol tells a firm grasp from a lost one
+and from a penetrating one, the same inputs give the same outcomes, and the commands write their files.
+
+A box between the DoraHand's fingers: at q = 0 the three pads stand 62 mm apart facing each other
+along y (two on one side, one opposing), so a 61 mm wide box touches all three pads. Durations are
+the defaults (a grasp costs about 8,000 simulation steps, ~0.1 s on 2 cores).
+"""
+
+import json
+
+import matplotlib.image
+import numpy as np
+import pytest
+import trimesh
+
+from gpis_jax.errors import ValidationError
+from hands.kinematics import load_hand
+from planners.config import ValidationConfig
+from planners.convex import convex_pieces
+from planners.physics import build_scene, hold_still
+from planners.validate import (DROPPED, HELD, NOT_RUN, OUTCOMES, PREGRASP_PENETRATION, pregrasp, select_grasps,
+                               validate_grasps)
+
+BOX_CENTRE = np.array([0.215, 0.0, 0.0])  # between the pads, 10 cm in front of the palm face
+
+
+def _box(extents, centre):
+    box = trimesh.creation.box(extents=extents)
+    box.apply_translation(centre)
+    return box
+
+
+@pytest.fixture(scope="module")
+def dora():
+    return load_hand("dora")
+
+
+@pytest.fixture(scope="module")
+def box_scene(dora):
+    box = _box((0.04, 0.061, 0.12), BOX_CENTRE)
+    return build_scene(dora, convex_pieces(box).pieces, box)
+
+
+def _grasps(*palm_positions, dof=8):
+    palm_pos = np.array(palm_positions, float)
+    return palm_pos, np.tile(np.eye(3), (len(palm_pos), 1, 1)), np.zeros((len(palm_pos), dof))
+
+
+@pytest.fixture(scope="module")
+def firm_and_away(box_scene):
+    """Grasp 0: firm (pads on the box faces); grasp 1: the same hand 20 cm farther back (open, away)."""
+    return _grasps((0.0, 0.0, 0.0), (-0.2, 0.0, 0.0)), validate_grasps(box_scene, *_grasps((0.0, 0.0, 0.0), (-0.2, 0.0, 0.0)))
+
+
+def test_firm_box_grasp_is_held_in_both_tests(firm_and_away):
+    _, result = firm_and_away
+    assert OUTCOMES[result.outcome[0]] == "held"
+    assert result.lift[0] == HELD and np.all(result.push[0] == HELD)
+    assert result.lift_displacement[0] < 0.01 and np.all(result.push_displacement[0] < 0.01)
+    assert np.all(result.push_rotation_deg[0] < 5.0)
+    assert result.pregrasp_depth[0] == 0.0
+
+
+def test_open_hand_20_cm_away_drops_the_box(firm_and_away):
+    _, result = firm_and_away
+    assert OUTCOMES[result.outcome[1]] == "dropped"
+    assert result.lift[1] == DROPPED  # falls under gravity: touches nothing, far below
+    assert result.lift_displacement[1] > 0.05
+    assert np.sum(result.push[1] == DROPPED) >= 5  # -x pushes it back onto the palm: slipped, not held
+    assert not np.any(result.push[1] == HELD)
+
+
+def test_a_finger_2_cm_inside_the_object_is_rejected_at_pregrasp(dora):
+    # A long bar (along the approach axis, so backing off 3 cm keeps it there) whose bottom face is
+    # 2 cm below the top of the left finger (at z = +0.04 m, 15 mm half-width): only that finger is
+    # inside, 2 cm deep, across its pad normal (opening the finger does not take it out).
+    bar = _box((0.27, 0.12, 0.065), (0.265, -0.06, 0.035 + 0.0325))
+    scene = build_scene(dora, convex_pieces(bar).pieces, bar)
+    result = validate_grasps(scene, *_grasps((0.0, 0.0, 0.0)))
+    assert OUTCOMES[result.outcome[0]] == "pregrasp_penetration"
+    assert result.outcome[0] == PREGRASP_PENETRATION
+    assert 0.015 < result.pregrasp_depth[0] < 0.025
+    assert result.lift[0] == NOT_RUN and np.all(result.push[0] == NOT_RUN)  # rejected: never simulated
+
+
+def test_same_inputs_give_the_same_outcomes(box_scene, firm_and_away):
+    grasps, first = firm_and_away
+    again = validate_grasps(box_scene, *grasps, ValidationConfig(batch=1))  # other batching, same rollouts
+    looped = validate_grasps(box_scene, *grasps, ValidationConfig(backend="loop"))  # a plain mj_step loop
+    for other in (again, looped):
+        for name in ("outcome", "lift", "push"):
+            np.testing.assert_array_equal(getattr(other, name), getattr(first, name))
+        for name in ("lift_displacement", "push_displacement", "close_displacement"):
+            np.testing.assert_allclose(getattr(other, name), getattr(first, name), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["dora", "allegro", "leap"])
+def test_hand_at_rest_without_object_stays_still(name):
+    hand = load_hand(name)
+    scene = build_scene(hand)
+    q = np.asarray(hand.q_star, float)
+    for gravity, joint_tol in ((False, 1e-5), (True, 0.03)):  # servos sag a little under the links' weight
+        state = hold_still(scene, np.zeros(3), np.eye(3), q, 1.0, gravity=gravity)
+        assert np.all(np.isfinite(state))
+        assert np.max(np.abs(scene.qpos(state)[scene.hand_qpos] - q)) < joint_tol
+        assert np.max(np.abs(scene.qpos(state)[scene.palm_qpos[:3]])) < 2e-4  # the weld holds the palm
+        assert scene.contacts(state)["self_depth"] == 0.0  # no link-link contact at rest
+        later = hold_still(scene, np.zeros(3), np.eye(3), q, 1.5, gravity=gravity)
+        assert np.max(np.abs(scene.qpos(later) - scene.qpos(state))) < 1e-3  # settled, not drifting
+
+
+def test_scene_collides_hand_links_with_each_other_except_by_design(dora, box_scene):
+    from hands.collision import build_self_collision
+
+    model = box_scene.model
+    hand_geoms = np.flatnonzero(box_scene.hand_geom)
+    assert np.all(model.geom_contype[hand_geoms] == 1) and np.all(model.geom_conaffinity[hand_geoms] == 1)
+    assert model.nexclude == len(build_self_collision(dora).excluded_body_pairs)
+    # fingers closed far into each other overlap, and the scene sees it
+    q = np.array([1.5, 1.5, 1.5, 1.5, 1.5, 1.5, 1.5, 1.5])
+    state = box_scene.initial_state(np.array([-0.5, 0, 0]), np.eye(3), q)
+    assert box_scene.contacts(state)["self_depth"] > 0.005
+
+
+def test_pregrasp_backs_off_opens_and_squeezes(dora):
+    config = ValidationConfig()
+    pre, q_open, q_target = pregrasp(dora, np.zeros(3), np.eye(3), np.zeros(8), config)
+    np.testing.assert_allclose(pre, [-config.pregrasp_distance, 0, 0])  # approach axis +x
+    flexion = [1, 2, 4, 5, 6, 7]  # the back (rotation) joints do not move the pads along their normals
+    assert np.all(q_open[flexion] < 0) and np.all(q_target[flexion] > 0)
+    last = [2, 5, 7]
+    assert np.all(q_target[last] >= np.radians(config.squeeze_deg))
+
+
+def test_concave_object_is_decomposed_and_cached(tmp_path, monkeypatch):
+    monkeypatch.setenv("GPIS_GRASP_CACHE", str(tmp_path))
+    bar = _box((0.08, 0.02, 0.02), (0.0, 0.0, 0.0))
+    leg = _box((0.02, 0.06, 0.02), (0.03, 0.04, 0.0))
+    ell = trimesh.util.concatenate([bar, leg])
+    first = convex_pieces(ell)
+    assert first.method == "coacd" and len(first.pieces) >= 2
+    assert list(tmp_path.rglob("*.npz"))
+    second = convex_pieces(ell)
+    assert len(second.pieces) == len(first.pieces)
+    for (v1, _), (v2, _) in zip(first.pieces, second.pieces):
+        np.testing.assert_array_equal(v1, v2)
+    assert convex_pieces(bar).method == "hull"
+
+
+def test_bad_grasp_arrays_are_named_errors(box_scene):
+    with pytest.raises(ValidationError, match="palm_pos"):
+        validate_grasps(box_scene, np.zeros((1, 3)), np.eye(3)[None], np.zeros((1, 7)))
+    with pytest.raises(ValidationError, match="NaN"):
+        validate_grasps(box_scene, np.full((1, 3), np.nan), np.eye(3)[None], np.zeros((1, 8)))
+    with pytest.raises(ValidationError, match="grasps"):
+        select_grasps({"feasible": np.ones(2, bool), "converged": np.ones(2, bool)}, "best")
+
+
+# ------------------------------------------------------------------------- the commands, end to end
+
+@pytest.fixture()
+def sweep_dir(tmp_path, dora):
+    """A hand-made sweep directory on the built-in rounded box (0.06 x 0.05 x 0.08 m): pose 0 pinches
+    it across its 50 mm (the pads closed onto it), pose 1 is 20 cm away; both marked feasible."""
+    from gpis_jax.objects import load_object, sample_surface
+
+    source = load_object("box")
+    samples = sample_surface(source, count=60, seed=0)
+    centre = np.asarray(source.mesh.bounds.mean(0))
+    palm_pos = np.array([centre - [0.215, 0, 0], centre - [0.415, 0, 0]])
+    q = np.tile(np.array([0.0, 0.1, 0.0, 0.0, 0.1, 0.0, 0.1, 0.0]), (2, 1))
+    arrays = {"palm_pos": palm_pos, "palm_rot": np.tile(np.eye(3), (2, 1, 1)), "q": q,
+              "feasible": np.array([True, True]), "converged": np.array([True, False]), "quality": np.array([0.1, 0.05]),
+              "contact_points": np.zeros((2, 3, 3)) + centre, "contact_normals": np.tile([0.0, 1.0, 0.0], (2, 3, 1)),
+              "surface_points": np.asarray(samples.points)}
+    summary = {"hand": {"name": "dora", "dof": 8, "fingers": list(dora.finger_names)},
+               "object": {"name": "box", "source": "builtin"}, "method": "attractor", "config": {}}
+    (tmp_path / "results.json").write_text(json.dumps(summary))
+    np.savez(tmp_path / "grasps.npz", **arrays)
+    return tmp_path
+
+
+def test_validate_command_writes_its_files_once(sweep_dir, capsys):
+    from planners.cli import main
+
+    assert main(["validate", "--in", str(sweep_dir), "--quiet"]) == 0
+    document = json.loads((sweep_dir / "validation.json").read_text())
+    assert document["validated"] == 2 and document["tests"] == ["lift", "push"]
+    with np.load(sweep_dir / "validation.npz") as stored:
+        assert list(stored["index"]) == [0, 1]
+        assert stored["outcome"][1] == DROPPED  # 20 cm away
+        assert [str(n) for n in stored["outcome_names"]] == list(OUTCOMES)
+    assert document["by_group"]["feasible"]["validated"] == 2
+    assert sum(document["by_group"]["validated"]["outcomes"].values()) == 2
+    before = (sweep_dir / "validation.json").read_bytes()
+    assert main(["validate", "--in", str(sweep_dir), "--quiet"]) == 2  # never over an existing result
+    assert "--force" in capsys.readouterr().err
+    assert (sweep_dir / "validation.json").read_bytes() == before
+    assert main(["validate", "--in", str(sweep_dir), "--quiet", "--force", "--tests", "lift", "--limit", "1"]) == 0
+    document = json.loads((sweep_dir / "validation.json").read_text())
+    assert document["validated"] == 1 and document["tests"] == ["lift"]
+    with np.load(sweep_dir / "validation.npz") as stored:
+        assert np.all(stored["push"] == NOT_RUN)
+    assert main(["validate", "--in", str(sweep_dir), "--tests", "shake", "--force"]) == 2
+    assert main(["validate", "--in", str(sweep_dir / "missing"), "--force"]) == 2
+    assert "not a sweep directory" in capsys.readouterr().err
+
+
+def test_validate_rejects_an_object_that_is_not_the_planned_one(sweep_dir, capsys):
+    from planners.cli import main
+
+    summary = json.loads((sweep_dir / "results.json").read_text())
+    summary["object"] = {"name": "sphere", "source": "builtin"}
+    (sweep_dir / "results.json").write_text(json.dumps(summary))
+    assert main(["validate", "--in", str(sweep_dir), "--quiet"]) == 2
+    assert "surface samples" in capsys.readouterr().err
+    assert not (sweep_dir / "validation.json").exists()
+
+
+def test_render_command_draws_a_non_blank_png(sweep_dir):
+    from planners.cli import main
+
+    out = sweep_dir / "grasp.png"
+    assert main(["render", "--in", str(sweep_dir), "--index", "0", "--out", str(out), "--backend", "matplotlib"]) == 0
+    pixels = matplotlib.image.imread(out)[..., :3]
+    assert pixels.shape[0] > 100 and pixels.shape[1] > 100
+    background = np.all(pixels > 0.97, axis=-1)  # white
+    assert 0.01 < 1 - background.mean() < 0.9  # something drawn, not everything
+    assert pixels.std() > 0.05
+    orange = (pixels[..., 0] > 0.7) & (pixels[..., 1] > 0.4) & (pixels[..., 1] < 0.7) & (pixels[..., 2] < 0.35)
+    assert orange.sum() > 200  # the object's points
+    assert main(["render", "--in", str(sweep_dir), "--index", "0", "--out", str(out), "--backend", "matplotlib"]) == 2
+    tiled = sweep_dir / "best.png"
+    assert main(["render", "--in", str(sweep_dir), "--best", "2", "--out", str(tiled), "--backend", "matplotlib"]) == 0
+    assert matplotlib.image.imread(tiled)[..., :3].std() > 0.05
+    assert main(["render", "--in", str(sweep_dir), "--index", "7", "--out", str(sweep_dir / "x.png")]) == 2

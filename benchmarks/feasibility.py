@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # from a checkout:
 
 from benchmarks.harness import write_results  # noqa: E402
 from planners.config import Config, apply_overrides, load_config  # noqa: E402
-from planners.sweep import device_description, run_sweep  # noqa: E402
+from planners.sweep import device_description, run_sweep, write_sweep  # noqa: E402
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -30,6 +30,8 @@ def main(argv=None):
     parser.add_argument("--objects", nargs="+", default=["teacan", "mustard_bottle", "banana"])
     parser.add_argument("--methods", nargs="+", default=["improved", "paper", "baseline"])
     parser.add_argument("--out", required=True)
+    parser.add_argument("--sweep-dir", help="also write every sweep (results.json, grasps.npz, ...) under DIR/<method>_<hand>_<object>, "
+                        "e.g. for python -m benchmarks.validation")
     args = parser.parse_args(argv)
     configs = {"improved": apply_overrides(Config(), poses=args.poses),
                "paper": apply_overrides(load_config(CONFIGS / "paper.toml"), poses=args.poses)}
@@ -45,6 +47,8 @@ def main(argv=None):
                 sweep = run_sweep(hand, obj, config, method="baseline" if method == "baseline" else "attractor",
                                   progress=False)
                 s = sweep.summary
+                if args.sweep_dir:
+                    write_sweep(sweep, Path(args.sweep_dir) / f"{method}_{hand}_{obj}", force=True)
                 row = {"method": method, "hand": hand, "object": obj, "wall_s": time.perf_counter() - started,
                        **{k: s[k] for k in ("converged_rate", "collision_free_rate", "self_collision_free_rate",
                                             "force_closure_rate", "feasible_rate", "quality_mean_feasible",

@@ -38,3 +38,8 @@ class ValidationError(GraspInputError):
 class OptionError(GraspInputError):
     """An argument outside its valid set: an unknown method, back end or geometry type, or an array of
     the wrong shape for the hand or object it is used with (the message lists what is valid)."""
+
+
+class OutputError(GraspInputError):
+    """An output location that cannot be written: ``--out`` under a file, or in a directory without
+    write permission (checked before any work, so nothing is computed in vain)."""

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpis_jax.errors import ResultExistsError
+from gpis_jax.errors import OutputError, ResultExistsError
 
 
 def check_writable(out_dir: str | Path, names, force: bool) -> Path:
@@ -21,12 +21,30 @@ def check_writable(out_dir: str | Path, names, force: bool) -> Path:
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ResultExistsError(f"--out {out} exists and is not a directory")
+    check_creatable(out)
     existing = [name for name in names if (out / name).exists()]
     if existing and not force:
         raise ResultExistsError(
             f"{out} already holds {', '.join(existing)}; pass --force to overwrite, or choose another --out"
         )
     return out
+
+
+def check_creatable(out_dir: str | Path) -> None:
+    """Refuse (:class:`OutputError`) a directory that could not be made or written: its nearest
+    existing ancestor must be a directory with write and search permission (``os.access``; root
+    passes the permission test, so only the not-a-directory case is caught for root)."""
+    out = Path(out_dir).absolute()
+    ancestor = out
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise OutputError(f"--out {out_dir}: cannot create it, {ancestor} is a file, not a directory; "
+                          "choose an --out inside a directory")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        what = "it" if ancestor == out else f"it inside {ancestor}"
+        raise OutputError(f"--out {out_dir}: cannot write {what} (no write permission); "
+                          "choose an --out in a writable directory")
 
 
 def _file_mode() -> int:

@@ -44,7 +44,7 @@ import scipy.linalg
 import scipy.spatial
 
 from .config import require
-from .errors import PointCloudError
+from .errors import OptionError, PointCloudError
 from .kernels import RBF, ThinPlate, block_kernel, thin_plate_blocks_dx_closed_form
 from .precision import cast_floating, einsum, matmul
 from .safe_math import fibonacci_sphere, safe_norm, safe_normalize
@@ -78,7 +78,8 @@ class GPISConfig:
     def validate(self, section: str = "gpis") -> None:
         require(self.interior in ("centre", "deepest"), section, f"interior must be 'centre' or 'deepest', got {self.interior!r}")
         require(self.kernel in ("thin_plate", "rbf"), section, f"kernel must be 'thin_plate' or 'rbf', got {self.kernel!r}")
-        require(self.num_samples >= self.min_points, section, "num_samples must be >= min_points")
+        require(self.num_samples >= self.min_points, section,
+                f"num_samples must be >= min_points = {self.min_points}, got {self.num_samples}")
         require(self.min_points >= 4, section, "min_points must be >= 4")
         require(self.noise_variance >= 0, section, "noise_variance must be >= 0")
         require(self.rbf_length > 0 and self.rbf_amplitude > 0, section, "rbf_length and rbf_amplitude must be > 0")
@@ -355,7 +356,8 @@ def mean_jacobian_closed_form(gpis: GPIS, x, approach_direction=None):
     :func:`~gpis_jax.kernels.thin_plate_blocks_dx_closed_form`.
     """
     if not isinstance(gpis.kernel, ThinPlate):
-        raise TypeError("closed-form derivatives exist for the paper's thin-plate kernel only")
+        raise OptionError(f"mean_jacobian_closed_form: closed-form derivatives exist for the paper's thin-plate "
+                          f"kernel only; this GPIS has {type(gpis.kernel).__name__} (use mean_jacobian_normalized)")
     d_blocks = jax.vmap(
         lambda b: thin_plate_blocks_dx_closed_form(gpis.kernel.psi, x, b, approach_direction)
     )(gpis.train_x)  # (N, 4, 4, 3)

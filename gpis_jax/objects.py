@@ -75,6 +75,10 @@ GENERIC_NAMES: frozenset[str] = frozenset({  # file stems / folders that do not 
 })
 _MM_EXTENT = 2.0  # metres; a larger object is taken to be in millimetres
 _MIN_CLOUD_POINTS = 10  # fewest points a loaded cloud may have (after deduplication)
+_MAX_COORDINATE = 1000.0  # metres (after scale); farther from the origin is wrong units or a broken file
+UNIT_CHECKS = ("warn", "error")  # what load_object does with an object that looks like millimetres
+_INWARD_FLIP = 0.5  # share of confident convex-hull normals pointing inward above which a cloud's normals are flipped
+_INWARD_MIXED = 0.1  # ... above which (up to _INWARD_FLIP) they are inconsistent: an error
 _DENSE_FACTOR = 50  # dense samples per training sample before farthest-point subsampling
 
 
@@ -408,13 +412,51 @@ def _check_scale(scale) -> float:
     return s
 
 
-def _warn_units(extents: np.ndarray, scale, where: str) -> None:
+def _warn_units(extents: np.ndarray, scale, where: str, unit_check: str = "warn", error=MeshError) -> None:
     if scale is None and float(np.max(extents)) > _MM_EXTENT:
+        if unit_check == "error":
+            raise error(
+                f"{where}: largest extent is {float(np.max(extents)):.4g} m as given; extents look like millimetres "
+                f"(objects are read in metres; more than {_MM_EXTENT:g} m is taken for a unit mistake); pass "
+                "--scale 0.001 (scale=0.001), or --scale 1 if the object really is that large"
+            )
         warnings.warn(
             f"{where}: largest extent is {float(np.max(extents)):.4g}; extents look like millimetres; "
             "pass --scale 0.001 (scale=0.001) if so",
             stacklevel=3,
         )
+
+
+def _check_coordinates(points: np.ndarray, where: str, error) -> None:
+    """Refuse coordinates (metres, after ``scale``) farther than :data:`_MAX_COORDINATE` from the origin."""
+    reach = float(np.max(np.abs(points))) if len(points) else 0.0
+    if not reach <= _MAX_COORDINATE:
+        raise error(
+            f"{where}: coordinates reach {reach:.4g} m from the origin (after scale); objects must lie within "
+            f"{_MAX_COORDINATE:g} m of it (wrong units? pass --scale, e.g. 0.001 for millimetres)"
+        )
+
+
+def _orient_given_normals(points: np.ndarray, normals: np.ndarray, where: str) -> np.ndarray:
+    """A cloud's own normals, checked against its convex hull (whose outward side is certain): flipped
+    with a warning when most point inward, an error when inward and outward ones are mixed."""
+    from gpis_jax.orientation import hull_inward_share
+
+    inward, counted = hull_inward_share(points, normals)
+    if counted == 0 or inward <= _INWARD_MIXED:
+        return normals
+    if inward > _INWARD_FLIP:
+        warnings.warn(
+            f"{where}: the file's normals point inward at {100 * inward:.0f}% of its {counted} convex-hull points; "
+            "all normals were flipped to point outward (the GPIS needs outward normals)",
+            stacklevel=4,
+        )
+        return -normals
+    raise PointCloudError(
+        f"{where}: the file's normals are inconsistent: {100 * inward:.0f}% of {counted} convex-hull points have "
+        "inward normals, the rest outward; fix them so every normal points out of the object, or drop them "
+        "(give points only) to have them estimated"
+    )
 
 
 def _check_name(name) -> str:
@@ -453,7 +495,7 @@ def _loaded_mesh(mesh: trimesh.Trimesh, components: str, where: str) -> tuple[tr
     cleaned, cleaning = clean_mesh(mesh, components=components, where=where)
     oriented, orientation = orient_mesh(cleaned, where=where)
     notes = [f"cleaned before sampling ({cleaning.describe()})"] if cleaning.changed else []
-    if orientation.path != "closed" or notes:
+    if orientation.path != "closed" or orientation.flipped_faces or notes:
         notes.append(("the cleaned mesh is " if notes else "mesh is ") + orientation.describe())
     if notes:
         warnings.warn(f"{where}: " + "; ".join(notes) + f" [loader path: {orientation.path}]", stacklevel=3)
@@ -512,7 +554,7 @@ def _load_array_cloud(path: Path, where: str):
 
 
 def load_object(spec: str, *, scale: float | None = None, name: str | None = None,
-                components: str = "all") -> ObjectSource:
+                components: str = "all", unit_check: str = "warn") -> ObjectSource:
     """Load an object: a built-in name, a mesh file or a raw point cloud with (or without) normals.
 
     Args:
@@ -526,6 +568,8 @@ def load_object(spec: str, *, scale: float | None = None, name: str | None = Non
       name: the object's name in results, tables and titles; default :func:`object_name` of ``spec``.
       components: mesh pieces to keep: ``"all"`` non-debris pieces or the ``"largest"``
         (:func:`gpis_jax.mesh_cleaning.clean_mesh`).
+      unit_check: what an object that looks like millimetres (``scale`` None, largest extent > 2)
+        gets: ``"warn"`` (a warning) or ``"error"`` (MeshError / PointCloudError; planning uses it).
 
     Returns:
       An :class:`ObjectSource` in metres (if ``scale`` was right), mesh cleaned and wound outward
@@ -533,8 +577,9 @@ def load_object(spec: str, *, scale: float | None = None, name: str | None = Non
 
     Raises:
       MeshError: unknown built-in and no such file, unreadable/empty mesh file, unsupported extension,
-        nothing of positive area left after cleaning.
-      PointCloudError: unreadable/empty cloud, NaN/inf, zero normals, bad shapes, too few points.
+        nothing of positive area left after cleaning, coordinates beyond 1000 m (after ``scale``).
+      PointCloudError: unreadable/empty cloud, NaN/inf, zero normals, bad shapes, too few points,
+        coordinates beyond 1000 m, given normals partly inward (mostly inward ones are flipped, warned).
       ConfigError: ``scale`` not a positive finite number; a bad ``name`` or ``components``.
 
     Warns:
@@ -546,6 +591,8 @@ def load_object(spec: str, *, scale: float | None = None, name: str | None = Non
     label = object_name(spec, name)
     if components not in COMPONENT_MODES:
         raise ConfigError(f"components must be one of {COMPONENT_MODES}; got {components!r}")
+    if unit_check not in UNIT_CHECKS:
+        raise ConfigError(f"unit_check must be one of {UNIT_CHECKS}; got {unit_check!r}")
     if spec in _BUILDERS:
         mesh, vn = _builtin(spec)
         if s != 1.0:
@@ -581,7 +628,8 @@ def load_object(spec: str, *, scale: float | None = None, name: str | None = Non
         mesh, points, normals = _geometry_from_trimesh(loaded, where)
 
     if mesh is not None:
-        _warn_units(mesh.extents, scale, where)
+        _check_coordinates(np.asarray(mesh.vertices) * s, where, MeshError)
+        _warn_units(mesh.extents, scale, where, unit_check, MeshError)
         if s != 1.0:
             mesh.apply_scale(s)
         mesh, loader_path, report = _loaded_mesh(mesh, components, where)
@@ -598,12 +646,15 @@ def load_object(spec: str, *, scale: float | None = None, name: str | None = Non
         raise PointCloudError(f"{where}: points contain NaN/inf in rows [{rows}]")
     if len(pts) < _MIN_CLOUD_POINTS:
         raise PointCloudError(f"{where}: {len(pts)} points given; need at least {_MIN_CLOUD_POINTS}")
-    _warn_units(np.ptp(pts, axis=0), scale, where)
+    _check_coordinates(pts * s, where, PointCloudError)
+    _warn_units(np.ptp(pts, axis=0), scale, where, unit_check, PointCloudError)
     pts = pts * s
     estimated = normals is None
     if estimated:
         normals = estimate_normals(pts)
     samples, _ = validate_samples(pts, normals, min_points=_MIN_CLOUD_POINTS, where=where)
+    if not estimated:
+        samples = samples._replace(normals=_orient_given_normals(samples.points, samples.normals, where))
     return ObjectSource(
         name=label,
         points=samples.points,

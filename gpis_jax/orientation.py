@@ -53,7 +53,7 @@ try:
 except ImportError as e:  # pragma: no cover - the dependency is declared in pyproject.toml
     raise ImportError(f"gpis_jax.orientation needs libigl (pip install 'libigl>=2.6'); importing it failed: {e}") from e
 
-__all__ = ["MESH_PATHS", "MeshOrientation", "orient_mesh", "orient_cloud_normals"]
+__all__ = ["MESH_PATHS", "MeshOrientation", "orient_mesh", "orient_cloud_normals", "hull_inward_share"]
 
 MESH_PATHS = ("closed", "open", "visibility")
 _SHEET_VOLUME = 1e-4  # x area^(3/2): a capped piece enclosing less is an open sheet (visibility path)
@@ -252,6 +252,22 @@ def _hull_seeds(points: np.ndarray, normals: np.ndarray, members: np.ndarray):
     h = direction[vertices] / np.maximum(np.linalg.norm(direction[vertices], axis=1, keepdims=True), 1e-300)
     dot = np.einsum("ij,ij->i", normals[members[vertices]], h)
     return members[vertices], np.abs(dot), np.where(dot >= 0, 1.0, -1.0)
+
+
+def hull_inward_share(points, normals) -> tuple[float, int]:
+    """How many given normals point INTO the object where that is certain: at the convex-hull vertices
+    of the whole cloud (:func:`_hull_seeds`) whose normal is not nearly tangent to the hull there
+    (``|n . h| > 0.5``). Returns ``(share pointing inward, vertices counted)``; ``(0.0, 0)`` when none
+    qualifies. Outward normals give a share near 0, an inside-out set near 1."""
+    pts = np.asarray(points, float)
+    nrm = np.asarray(normals, float)
+    if len(pts) < 4:
+        return 0.0, 0
+    _, confidence, sign = _hull_seeds(pts, nrm, np.arange(len(pts)))
+    counted = confidence > _SEED_CONFIDENCE
+    if not counted.any():
+        return 0.0, 0
+    return float(np.mean(sign[counted] < 0)), int(counted.sum())
 
 
 def _pair_relation(normals: np.ndarray, offset_dir: np.ndarray, i: np.ndarray, j: np.ndarray):

@@ -28,8 +28,10 @@ def fit_object(object_spec, config: gp.GPISConfig = gp.GPISConfig(), *, scale: f
                name: str | None = None) -> FittedObject:
     """Load ``object_spec`` (a built-in name or a mesh/cloud path; ``name`` overrides the name it goes
     by, ``config.mesh_components`` picks the mesh pieces kept), sample ``config.num_samples`` surface
-    points with ``config.sample_seed`` and fit the GPIS (errors: see ``load_object``, ``fit``)."""
-    source = load_object(object_spec, scale=scale, name=name, components=config.mesh_components)
+    points with ``config.sample_seed`` and fit the GPIS (errors: see ``load_object``, ``fit``). An object
+    that looks like millimetres (``scale`` None, largest extent > 2 m) is refused here, not merely
+    warned about: a grasp plan on it would be meaningless (pass ``scale=0.001``, or ``scale=1``)."""
+    source = load_object(object_spec, scale=scale, name=name, components=config.mesh_components, unit_check="error")
     samples = sample_surface(source, count=config.num_samples, seed=config.sample_seed,
                              normal_weight=config.sample_normal_weight)
     model, report = gp.fit(samples.points, samples.normals, config, where=source.name)

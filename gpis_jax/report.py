@@ -25,6 +25,11 @@ def gpis_report(object_spec: str, config: gp.GPISConfig = gp.GPISConfig(), *, sc
                 name: str | None = None) -> GPISReport:
     """Fit the GPIS of an object and measure it at ``config.fidelity_points`` held-out surface samples
     of the true object (:func:`~gpis_jax.fidelity.fidelity_guard`: warns on a poor fit)."""
+    if isinstance(resolution, bool) or not isinstance(resolution, int) or not 8 <= resolution <= 512:
+        from .errors import OptionError
+
+        raise OptionError(f"gpis report: --resolution {resolution!r} must be an integer in [8, 512] "
+                          "(marching-cubes grid size; default 64)")
     model, report, samples, source = fit_object(object_spec, config, scale=scale, name=name)
     zero_mesh = zero_level_mesh(model, resolution=resolution)
     summary = {

@@ -284,6 +284,12 @@ def check_model(spec: HandSpec, model: mujoco.MjModel) -> None:
                 raise HandSpecError(f"{fwhere}: joint {joint!r} is not a hinge; finger joints must be hinges")
             if not model.jnt_limited[jid]:
                 raise HandSpecError(f"{fwhere}: joint {joint!r} has no range; give it limited=\"true\" range=\"lo hi\"")
+            lower, upper = model.jnt_range[jid]
+            if not (np.isfinite(lower) and np.isfinite(upper) and lower < upper):
+                raise HandSpecError(
+                    f"{fwhere}: joint {joint!r} has range [{lower}, {upper}] (radians); the lower limit must be "
+                    f"below the upper one: range=\"lo hi\" with lo < hi"
+                )
             ids.append(jid)
         chain = _chain_joints(model, int(model.site_bodyid[site]), palm)
         if sorted(chain) != sorted(ids):
@@ -316,6 +322,7 @@ def load_spec(name_or_path) -> tuple[HandSpec, mujoco.MjModel]:
     try:
         model = mujoco.MjModel.from_xml_path(str(spec.mjcf_path))
     except ValueError as error:
-        raise HandSpecError(f"hand {spec.name!r}: MuJoCo cannot load {spec.mjcf_path}: {error}") from None
+        message = " ".join(str(error).split())  # MuJoCo's message spans lines; the CLI prints one
+        raise HandSpecError(f"hand {spec.name!r}: MuJoCo cannot load {spec.mjcf_path}: {message}") from None
     check_model(spec, model)
     return spec, model

@@ -120,10 +120,9 @@ def cmd_hands(args) -> int:
         out = args.out or f"{hand.name}.png"
         from pathlib import Path
 
-        if Path(out).exists() and not args.force:
-            from gpis_jax.errors import ResultExistsError
+        from gpis_jax.files import check_writable
 
-            raise ResultExistsError(f"{out} exists; pass --force to overwrite")
+        check_writable(Path(out).parent, [Path(out).name], args.force)  # exists, or cannot be written
         backend = render_hand(hand, out)
         print(f"wrote {out} ({backend})")
         return 0

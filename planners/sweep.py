@@ -22,6 +22,7 @@ import numpy as np
 
 from gpis_jax import files
 from gpis_jax import gpis as gp
+from gpis_jax.errors import OptionError
 from gpis_jax.fidelity import fidelity_guard
 from gpis_jax.mesh_distance import MeshDistance
 from gpis_jax.pipeline import fit_object
@@ -67,7 +68,7 @@ def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, me
     ``results.json`` as ``gpis_fidelity``; a warning suggests ``--samples N`` when the fit is poor).
     """
     if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        raise OptionError(f"run_sweep: method {method!r} unknown; methods: {', '.join(METHODS)}")
     started = time.perf_counter()
     model, fit_report, samples, source = fit_object(object_spec, config.gpis, scale=scale, name=name)
     fidelity = fidelity_guard(model, source, config.gpis)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gpis_jax import gpis as gp
-from gpis_jax.errors import PointCloudError
+from gpis_jax.errors import OptionError, PointCloudError
 
 
 def batch(function):
@@ -142,7 +142,7 @@ def test_rbf_kernel_variance_nonnegative():
     ps = jnp.asarray(points.mean(0) + rng.normal(size=(200, 3)) * 0.05)
     raw = batch(lambda p: gp.covariance_normalized(model, gp.to_normalized(model, p))[0, 0])(ps)
     assert float(np.min(raw)) > -1e-8
-    with pytest.raises(TypeError):
+    with pytest.raises(OptionError, match="thin-plate"):
         gp.mean_jacobian_closed_form(model, jnp.zeros(3))
 
 

@@ -1,7 +1,7 @@
 """Time to result, in one command: per hand x object x batch, what a user of ``gpis-grasp sweep`` waits for.
 
     python -m benchmarks.run [--hands dora,allegro] [--objects teacan] [--batches 1,400] [--max-steps N]
-        [--out-dir benchmarks/results]
+        [--out-dir benchmarks/results] [--suffix -400]
 
 For each case two fresh processes run the real command line (``planners.cli.main(["sweep", ...])``)
 on one new, empty persistent compilation cache (``JAX_COMPILATION_CACHE_DIR``): the first is the
@@ -18,7 +18,7 @@ the cache). Reported per case, each from the warm process unless named cold:
 - ``feasible``, ``feasible_per_s``: feasible grasps per second of the warm process's wall time.
 
 Batches 4,000 and 40,000 are for GPUs (``--batches 1,400,4000,40000``). Writes
-``<out-dir>/<device>-<date>.json`` (``benchmarks.harness.write_results``) and the same name ``.md``
+``<out-dir>/<device>-<date><suffix>.json`` (``benchmarks.harness.write_results``) and the same name ``.md``
 (a markdown table, also printed). Product code never imports this module.
 """
 
@@ -121,11 +121,12 @@ def main(argv=None) -> None:
     parser.add_argument("--batches", default="1,400", help="poses per sweep, perfect squares (4000/40000: GPU)")
     parser.add_argument("--max-steps", type=int, default=None, help="override [planner] max_steps (default: config)")
     parser.add_argument("--out-dir", default=str(ROOT / "benchmarks" / "results"))
+    parser.add_argument("--suffix", default="", help="appended to the file names, e.g. -400 (default none)")
     args = parser.parse_args(argv)
     import jax
 
     device = re.sub(r"[^a-z0-9]+", "-", getattr(jax.devices()[0], "device_kind", jax.default_backend()).lower()).strip("-")
-    stem = f"{device}-{datetime.date.today().isoformat()}"
+    stem = f"{device}-{datetime.date.today().isoformat()}{args.suffix}"
     rows = []
     with tempfile.TemporaryDirectory(prefix="gpis-bench-") as work:
         for hand in parse_list(args.hands):

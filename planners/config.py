@@ -55,7 +55,7 @@ class PlannerConfig:
     stall_distance: float = 1e-3  # stalled: hand and attractors moved less than this net over a window (m for positions, rad for joints)
     ray_samples: int = 48  # samples along the fingertip-to-centre ray of the attractor init
     bisection_steps: int = 30  # bisection refinements of the ray crossing
-    give_up_steps: int = 0  # no-progress give-up: a pose stops (reason "no_progress") when its convergence residual has not fallen below give_up_ratio x its best for this many steps (0: off)
+    give_up_steps: int = 300  # no-progress give-up: a pose stops (reason "no_progress") when its convergence residual has not fallen below give_up_ratio x its best for this many steps (0: off, the paper)
     give_up_ratio: float = 0.9  # progress means the residual max(position/position_tol, normal/normal_tol_deg, surface/surface_tol) fell below this share of its best so far
 
     def enabled(self, name: str) -> bool:
@@ -265,7 +265,10 @@ def config_from_dict(data: dict, where: str = "config") -> Config:
     """Build a :class:`Config` from a nested dict (a parsed TOML file), strictly."""
     types = {f.name: type(f.default) for f in dataclasses.fields(Config)}
     check_keys(data, list(types), where, noun="section")
-    return Config(**{name: section_from_dict(types[name], table, name) for name, table in data.items()})
+    try:
+        return Config(**{name: section_from_dict(types[name], table, name) for name, table in data.items()})
+    except ConfigError as error:  # say which file the bad key or value is in
+        raise ConfigError(f"{where}: {error}") from None
 
 
 def _replace_section(config: Config, name: str, **values) -> Config:
@@ -284,9 +287,11 @@ def apply_overrides(config: Config, *, poses: int | None = None, max_steps: int 
     """
     if poses is not None:
         side = math.isqrt(poses) if poses > 0 else 0
-        if poses < 1 or side * side != poses:
+        if poses < 1:
+            raise ConfigError(f"--poses {poses}: must be a positive perfect square (azimuth x polar grid), e.g. 1, 4, 9 or 400")
+        if side * side != poses:
             raise ConfigError(f"--poses {poses}: must be a perfect square (azimuth x polar grid), "
-                              f"e.g. {max(side, 1) ** 2} or {(side + 1) ** 2}")
+                              f"e.g. {side ** 2} or {(side + 1) ** 2}")
         config = _replace_section(config, "grid", num_azimuth=side, num_polar=side)
     if max_steps is not None:
         config = _replace_section(config, "planner", max_steps=max_steps)
@@ -297,7 +302,7 @@ def apply_overrides(config: Config, *, poses: int | None = None, max_steps: int 
     return config
 
 
-PAPER_METHOD = dict(collision_gain=0.0, self_collision_gain=0.0, attractor_spacing=0.0, opposition_gain=0.0,
+PAPER_METHOD = dict(collision_gain=0.0, self_collision_gain=0.0, attractor_spacing=0.0, opposition_gain=0.0, give_up_steps=0,
                     attractor_init="centre", palm_target="centre")
 """The ``[planner]`` switches that turn the improvements off: the paper's method (``configs/paper.toml``)."""
 PAPER_GRID = dict(up="polar")

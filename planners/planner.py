@@ -39,7 +39,11 @@ still running fit a power-of-two bucket at most ``1 / COMPACT_FACTOR`` of the cu
 finished poses leave and the survivors are re-packed into that bucket (padded with a finished,
 frozen pose), so each compaction cuts the work per iteration at least ``COMPACT_FACTOR`` times and at
 most ``log2(B) / log2(COMPACT_FACTOR) + 1`` loop shapes compile. Each pose's trajectory does not
-depend on its batch (the step is vmapped), so compaction changes no result.
+depend on its batch up to float rounding (the step is vmapped, but XLA may vectorise another batch
+size differently): in float64 compacted plans equal uncompacted ones to ~1e-10 with the same reasons
+and steps (tests/test_compiles.py); in float32 a long-running pose, whose trajectory amplifies
+rounding, can end differently (measured, 64-pose dora x teacan: 2 poses changed reason, the feasible
+set did not; allegro x teacan: none changed). ``compact=False`` keeps one batch shape throughout.
 """
 
 from __future__ import annotations
@@ -52,6 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gpis_jax import gpis as gp
+from gpis_jax.errors import OptionError
 from gpis_jax.precision import cast_floating, full_precision
 from gpis_jax.safe_math import angle_between, safe_norm
 from hands.collision import SelfCollisionSpheres, build_self_collision
@@ -321,7 +326,7 @@ def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, pr
     ``progress``: an optional callable ``progress(num_done, steps_run)`` called after each chunk of
     ``chunk_steps`` steps (one compiled call each; the chunk size does not change the results).
     ``compact``: at chunk boundaries, re-pack the poses still running into a smaller power-of-two
-    bucket (module docstring; changes no result, only the work per iteration).
+    bucket (module docstring: the same results up to float rounding, less work per iteration).
     Returns ``(final_states, timing)`` with timing = dict(compile_s, run_s, iterations, pose_steps,
     compiles, buckets): ``compile_s`` the time spent compiling loops not yet in the module cache
     (``compiles`` of them; a first call of the initial-state jit counts whole as compile time), ``run_s``
@@ -330,7 +335,7 @@ def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, pr
     the batch sizes run.
     """
     if chunk_steps < 1:
-        raise ValueError(f"chunk_steps must be >= 1, got {chunk_steps}")
+        raise OptionError(f"chunk_steps must be >= 1, got {chunk_steps}")
     started, cached = time.perf_counter(), _init_batch._cache_size()
     states = jax.block_until_ready(initial_states(problem, palm_pos, palm_rot, config, q))
     init_s = time.perf_counter() - started

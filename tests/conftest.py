@@ -4,6 +4,7 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MPLBACKEND", "Agg")
+os.environ.setdefault("GPIS_GRASP_NO_CACHE", "1")  # CLI tests leave no compile cache in the user's home
 
 import jax  # noqa: E402
 

@@ -265,8 +265,8 @@ def test_a_missing_config_file_is_refused(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("flag,value,match", [
-    ("--poses", "0", r"--poses 0: must be a perfect square"),
-    ("--poses", "-4", r"--poses -4: must be a perfect square"),
+    ("--poses", "0", r"--poses 0: must be a positive perfect square.*e.g. 1, 4, 9"),
+    ("--poses", "-4", r"--poses -4: must be a positive perfect square"),
     ("--poses", "5", r"--poses 5: must be a perfect square .*e\.g\. 4 or 9"),
     ("--poses", "399", r"--poses 399: must be a perfect square .*e\.g\. 361 or 400"),
     ("--max-steps", "0", r"\[planner\] max_steps must be >= 1"),

@@ -143,3 +143,28 @@ def test_quality_friction_is_traced():
     second, count = compiles_during(epsilon_batch, points, normals, np.zeros(3), 2.0, QualityConfig(friction=0.3))
     assert count == 0 and _epsilon_batch._cache_size() == size
     assert np.all(np.asarray(second) <= np.asarray(first)) and not np.allclose(first, second)
+
+
+def test_compile_cache_dir_follows_xdg_and_can_be_turned_off(monkeypatch, tmp_path):
+    from planners.cli import compilation_cache_dir
+
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.delenv("GPIS_GRASP_NO_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert compilation_cache_dir() == str(tmp_path / "gpis-grasp" / "jax")
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    assert compilation_cache_dir().endswith(".cache/gpis-grasp/jax")
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "mine"))
+    assert compilation_cache_dir() == str(tmp_path / "mine")
+    monkeypatch.setenv("GPIS_GRASP_NO_CACHE", "1")
+    assert compilation_cache_dir() is None
+
+
+def test_importing_the_library_leaves_the_compile_cache_off():
+    import subprocess
+    import sys
+
+    code = "import planners.sweep, planners.cli, jax; print(jax.config.jax_compilation_cache_dir)"
+    env = {k: v for k, v in __import__("os").environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
+    assert out.stdout.strip().splitlines()[-1] == "None"

@@ -280,7 +280,7 @@ def test_bad_meshes_raise_mesh_error(tmp_path):
         MeshDistance(flat)
     cloud = np.random.default_rng(9).normal(size=(50, 3))
     cloud /= np.linalg.norm(cloud, axis=1, keepdims=True)
-    np.save(tmp_path / "cloud.npy", np.concatenate([0.05 * cloud, cloud], axis=1))
-    with pytest.raises(MeshError, match="'cloud' is a point cloud"):
-        mesh_signed_distance(load_object(str(tmp_path / "cloud.npy")), np.zeros((1, 3)))
+    np.save(tmp_path / "ball_cloud.npy", np.concatenate([0.05 * cloud, cloud], axis=1))
+    with pytest.raises(MeshError, match="'ball_cloud' is a point cloud"):
+        mesh_signed_distance(load_object(str(tmp_path / "ball_cloud.npy")), np.zeros((1, 3)))
     assert issubclass(MeshError, GraspInputError)

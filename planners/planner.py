@@ -15,7 +15,7 @@ of its attractor, its normal within ``normal_tol_deg`` of ``-n_att``, and every 
 ``surface_tol`` of the zero level), ``STALLED`` (the hand and the attractors moved less than
 ``stall_distance`` net over the last ``stall_steps`` steps: a local minimum, Sec. III-D3; measuring
 the net motion over a window also catches plans that chatter in place, e.g. against a joint limit)
-``NO_PROGRESS`` (only with ``give_up_steps > 0``, off by default: the pose's convergence residual
+``NO_PROGRESS`` (with ``give_up_steps > 0``: 300 by default, 0 = off in ``configs/paper.toml``; the pose's convergence residual
 ``r = max_i max(position_error_i / position_tol, normal_error_i / normal_tol, surface_error_i / surface_tol)``,
 which is < 1 exactly when the convergence test passes, has not fallen below ``give_up_ratio`` times its
 best value so far for ``give_up_steps`` steps: a pose that still moves, so is not ``STALLED``, but gets
@@ -313,6 +313,14 @@ def initial_states(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, 
     return _init_batch(problem, palm_pos, palm_rot, jnp.asarray(q, dtype), config)
 
 
+def _write_back(final: PlannerState, part: PlannerState, slots) -> None:
+    """Copy the rows of a compacted batch ``part`` (host) into the whole batch ``final`` (host, in
+    place): row r of ``part`` is pose ``slots[r]`` (-1: padding, skipped)."""
+    keep = slots >= 0
+    for whole, rows in zip(final, part):
+        whole[slots[keep]] = rows[keep]
+
+
 def _bucket(count: int) -> int:
     """The smallest power of two >= ``count`` (>= 1)."""
     return 1 << max(int(count) - 1, 0).bit_length()
@@ -368,9 +376,7 @@ def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, pr
             host = jax.tree_util.tree_map(np.asarray, states)
             if final is None:
                 final = jax.tree_util.tree_map(np.copy, host)
-            keep = slots >= 0
-            for whole, part in zip(final, host):
-                whole[slots[keep]] = part[keep]
+            _write_back(final, host, slots)
             rows = np.concatenate([running, np.full(bucket - len(running), np.flatnonzero(done)[0])])
             slots = np.where(np.arange(bucket) < len(running), slots[rows], -1)
             states = jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf[rows]), host)
@@ -380,10 +386,7 @@ def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, pr
             buckets.append(bucket)
     jax.block_until_ready(states)
     if final is not None:
-        host = jax.tree_util.tree_map(np.asarray, states)
-        keep = slots >= 0
-        for whole, part in zip(final, host):
-            whole[slots[keep]] = part[keep]
+        _write_back(final, jax.tree_util.tree_map(np.asarray, states), slots)
         states = jax.tree_util.tree_map(jnp.asarray, final)
     return states, {"compile_s": compile_s, "run_s": run_s, "iterations": iterations, "pose_steps": pose_steps,
                     "compiles": compiles, "buckets": buckets}

@@ -49,16 +49,34 @@ def _add_common(parser):
     parser.add_argument("--force", action="store_true", help="overwrite existing result files in --out")
 
 
+def _distributed(args) -> bool:
+    """Start ``jax.distributed`` when asked (``--distributed`` or any of its flags): before any JAX work."""
+    if not (args.distributed or args.coordinator or args.num_processes is not None or args.process_id is not None):
+        return False
+    from .dataset import initialize_distributed
+
+    initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+    return True
+
+
 def cmd_sweep(args) -> int:
     import jax.numpy as jnp
 
+    from gpis_jax.errors import OptionError
     from gpis_jax.files import check_writable
 
     from .config import apply_overrides, load_config
     from .sweep import SWEEP_FILES, run_sweep, write_sweep
 
+    distributed = _distributed(args)
+    if not args.hands or not (args.objects or args.objects_dir):
+        raise OptionError("sweep needs --hand and --object (or --objects DIR)")
     config = apply_overrides(load_config(args.config), poses=args.poses, max_steps=args.max_steps, seed=args.seed,
                              samples=args.samples)
+    dtype = jnp.float64 if args.float64 else jnp.float32
+    if len(args.hands) > 1 or len(args.objects or ()) > 1 or args.objects_dir or args.resume or distributed:
+        return _sweep_dataset(args, config, dtype)
+    args.hand, args.object = args.hands[0], args.objects[0]
     check_writable(args.out, SWEEP_FILES, args.force)
     validation = None
     if args.validate:  # refuse before planning, not after
@@ -66,9 +84,8 @@ def cmd_sweep(args) -> int:
 
         validation = _validation_config(args)
         check_writable(args.out, VALIDATION_FILES, args.force)
-    dtype = jnp.float64 if args.float64 else jnp.float32
     sweep = run_sweep(args.hand, args.object, config, method=args.method, scale=args.scale, name=args.name,
-                      dtype=dtype, progress=not args.quiet)
+                      dtype=dtype, progress=not args.quiet, devices=args.devices, chunk=args.chunk)
     paths = write_sweep(sweep, args.out, force=args.force)
     summary = sweep.summary
     print(f"{summary['hand']['name']} x {summary['object']['name']} ({summary['method']}, {summary['poses']} poses): "
@@ -82,6 +99,34 @@ def cmd_sweep(args) -> int:
     if validation is not None:
         _run_validation(args.out, validation, args)
     return 0
+
+
+def _sweep_dataset(args, config, dtype) -> int:
+    """Several hands or objects (or ``--resume``, or several processes): ``planners.dataset``."""
+    from gpis_jax.errors import OptionError
+
+    from .dataset import dataset_objects, run_dataset
+
+    for flag, value in (("--name", args.name), ("--validate", args.validate or None)):
+        if value is not None:
+            raise OptionError(f"{flag} works on a single --hand/--object sweep only (a dataset names each object "
+                              "after its file; validate a pair with gpis-grasp validate --in OUT/HAND/OBJECT)")
+    objects = dataset_objects(args.objects or (), args.objects_dir)
+    summary = run_dataset(args.hands, objects, config, args.out, method=args.method, devices=args.devices,
+                          chunk=args.chunk, resume=args.resume, force=args.force, scale=args.scale, dtype=dtype,
+                          progress=not args.quiet)
+    if "pairs" not in summary:  # a process other than 0: its own part is written
+        print(f"process {summary['process']}: planned {len(summary['planned'])} pairs; process 0 writes the summary")
+        return 2 if summary["failed"] else 0
+    overall = summary["overall"] or {}
+    print(f"{len(summary['pairs'])} (hand, object) pairs, {overall.get('poses', 0)} poses: feasible "
+          f"{100 * (overall.get('feasible_rate') or 0):.2f}% (converged {100 * (overall.get('converged_rate') or 0):.2f}%)")
+    for hand, entry in summary["by_hand"].items():
+        print(f"  {hand}: feasible {100 * entry['feasible_rate']:.2f}% over {entry['pairs']} objects")
+    print(f"wrote {args.out}/summary.json, summary.md, grasps.csv and {args.out}/<hand>/<object>/")
+    for item in summary["failed"]:
+        print(f"error: {item['hand']} x {item['object']} ({item['spec']}): {item['error']}", file=sys.stderr)
+    return 2 if summary["failed"] else 0
 
 
 def cmd_gpis(args) -> int:
@@ -139,7 +184,9 @@ def cmd_tables(args) -> int:
 
     check_tables_writable(args.out, args.force)
     configs = table_configs(args.config, poses=args.poses, max_steps=args.max_steps, samples=args.samples)
-    tables = compute_tables(args.objects or PAPER_OBJECTS, configs, progress=not args.quiet)
+    validation = _validation_config(args) if args.validate else None  # a bad [validation] fails before planning
+    tables = compute_tables(args.objects or PAPER_OBJECTS, configs, progress=not args.quiet,
+                            validate=validation, validate_limit=args.limit)
     write_tables(tables, args.out, force=args.force)
     print(tables.markdown)
     return 0
@@ -199,12 +246,19 @@ def cmd_render(args) -> int:
     from hands.gl_backend import choose_gl_backend
 
     choose_gl_backend()  # before anything imports mujoco
-    from .pictures import render_grasps
+    from .pictures import check_video_writable, render_grasps, render_video
 
+    if args.video:  # a missing encoder, a bad suffix or an existing file: refused before any work
+        check_video_writable(args.video, args.force, args.video_frame_s)
     path, backend, chosen = render_grasps(args.input, args.out, index=args.index, best=args.best,
                                           hand_spec=args.hand_spec, scale=args.scale, backend=args.backend,
                                           force=args.force)
     print(f"wrote {path} ({backend}; poses {', '.join(str(int(k)) for k in chosen)})")
+    if args.video:
+        video = render_video(args.input, args.video, index=int(chosen[0]), frame_s=args.video_frame_s,
+                             hand_spec=args.hand_spec, scale=args.scale, backend=args.backend, force=args.force)
+        print(f"wrote {video.path} ({video.backend}; pose {video.index}, {video.frames} frames, "
+              f"{video.test}: {video.outcome})")
     return 0
 
 
@@ -213,8 +267,23 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
 
     sweep = commands.add_parser("sweep", help="plan grasps from a grid of initial palm poses")
-    sweep.add_argument("--hand", required=True, help="built-in hand (dora, allegro, leap) or a spec TOML path")
-    sweep.add_argument("--object", required=True, help="built-in object (teacan, mustard_bottle, banana, sphere, box) or a mesh/cloud path")
+    sweep.add_argument("--hand", action="append", dest="hands", metavar="HAND",
+                       help="built-in hand (dora, allegro, leap) or a spec TOML path; repeat for several hands")
+    sweep.add_argument("--object", action="append", dest="objects", metavar="OBJECT",
+                       help="built-in object (teacan, mustard_bottle, banana, sphere, box) or a mesh/cloud path; "
+                            "repeat for several objects")
+    sweep.add_argument("--objects", dest="objects_dir", metavar="DIR", default=None,
+                       help="every mesh/cloud file under DIR (recursively) is an object of a dataset sweep")
+    sweep.add_argument("--devices", type=int, default=None, help="local devices the poses are split over (default: all)")
+    sweep.add_argument("--chunk", type=int, default=None,
+                       help="poses per device per batch (default: as many as fit in free device memory)")
+    sweep.add_argument("--resume", action="store_true",
+                       help="dataset sweep: skip (hand, object) pairs whose files exist from the same config")
+    sweep.add_argument("--distributed", action="store_true",
+                       help="several processes/hosts: jax.distributed.initialize() from the environment (SLURM, ...)")
+    sweep.add_argument("--coordinator", default=None, help="jax.distributed coordinator HOST:PORT (implies --distributed)")
+    sweep.add_argument("--num-processes", type=int, default=None, help="jax.distributed process count")
+    sweep.add_argument("--process-id", type=int, default=None, help="jax.distributed id of this process")
     sweep.add_argument("--poses", type=int, default=None, help="number of initial palm poses (a perfect square; default 400)")
     sweep.add_argument("--seed", type=int, default=None, help="seed of the surface sampling (default: config)")
     sweep.add_argument("--scale", type=float, default=None, help="multiply object coordinates (e.g. 0.001 for mm files)")
@@ -254,6 +323,12 @@ def build_parser() -> argparse.ArgumentParser:
     tables.add_argument("--max-steps", type=int, default=None)
     tables.add_argument("--samples", type=int, default=None, help="GPIS surface samples of every run (default: the configs')")
     tables.add_argument("--quiet", action="store_true")
+    tables.add_argument("--validate", action="store_true",
+                        help="also validate each run's feasible grasps in MuJoCo physics: adds 'held in physics "
+                             "(test A / test B), share of feasible' (costs a validation per run)")
+    tables.add_argument("--tests", default=None, help="with --validate: comma-separated lift (test A), push (test B); "
+                                                      "default: [validation] tests")
+    tables.add_argument("--limit", type=int, default=None, help="with --validate: at most the first N feasible grasps per run")
     tables.add_argument("--out", required=True)
     _add_common(tables)
     tables.set_defaults(run=cmd_tables)
@@ -283,6 +358,11 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--hand", dest="hand_spec", default=None, help="hand spec TOML (for a sweep of a user hand)")
     render.add_argument("--scale", type=float, default=None, help="the sweep's --scale, if it had one")
     render.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    render.add_argument("--video", default=None,
+                        help="also a video of the (first) drawn grasp's validation rollout (approach, close, lift): "
+                             ".mp4 (needs imageio-ffmpeg) or .gif")
+    render.add_argument("--video-frame-s", type=float, default=None,
+                        help="simulated seconds per video frame (default: the validation's check_s, 0.25)")
     render.set_defaults(run=cmd_render)
     return parser
 

@@ -123,6 +123,49 @@ def make_problem(hand, gpis: gp.GPIS, surface_points, dtype=jnp.float32) -> Prob
                                  clearance_points=clearance_points(hand), spheres=build_self_collision(hand)), dtype)
 
 
+def stack_problems(problems) -> Problem:
+    """One *stacked* :class:`Problem` for several objects planned by the same hand: ``gpis`` and
+    ``surface_points`` gain a leading object axis (O, ...), the hand's parts are shared (taken from
+    the first). Plan it with ``object_index`` (B,) naming each pose's object (:func:`plan`); the
+    objects' GPIS must have the same training size (``[gpis] num_samples``) and dtype.
+    """
+    problems = list(problems)
+    if not problems:
+        raise OptionError("stack_problems: no problems to stack")
+    first = problems[0]
+    signature = _abstract_key((first.gpis, first.surface_points))
+    for k, problem in enumerate(problems[1:], start=1):
+        if problem.hand.name != first.hand.name:
+            raise OptionError(f"stack_problems: problem {k} is for hand {problem.hand.name!r}, problem 0 for "
+                              f"{first.hand.name!r}; stack the objects of one hand")
+        if _abstract_key((problem.gpis, problem.surface_points)) != signature:
+            raise OptionError(f"stack_problems: problem {k}'s GPIS has {np.shape(problem.surface_points)[0]} surface "
+                              f"samples / another dtype than problem 0's ({np.shape(first.surface_points)[0]}); "
+                              "only GPIS of one training size stack")
+    stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *[(p.gpis, p.surface_points) for p in problems])
+    return first._replace(gpis=stacked[0], surface_points=stacked[1])
+
+
+def is_stacked(problem: Problem) -> bool:
+    """Whether ``problem`` holds several objects (:func:`stack_problems`)."""
+    return np.ndim(problem.surface_points) == 3
+
+
+def select_problem(problem: Problem, k) -> Problem:
+    """Object ``k`` (an int or a traced index) of a stacked problem, as a one-object :class:`Problem`."""
+    return problem._replace(gpis=jax.tree_util.tree_map(lambda leaf: leaf[k], problem.gpis),
+                            surface_points=problem.surface_points[k])
+
+
+def _per_pose(function, problem: Problem, object_index):
+    """``vmap`` of ``function(pose_args..., one_object_problem)`` over a batch: the same problem for
+    every pose, or pose i's object ``object_index[i]`` of a stacked problem (gathered inside the
+    vmapped function, so only the GPIS arrays a step reads are gathered, never a copy per pose)."""
+    if object_index is None:
+        return jax.vmap(lambda *args: function(*args, problem))
+    return lambda *args: jax.vmap(lambda k, *one: function(*one, select_problem(problem, k)))(object_index, *args)
+
+
 def fingertip_width(spheres: SelfCollisionSpheres, hand):
     """The widest fingertip (m): twice the largest sphere radius on a fingertip (distal) body."""
     on_tip = fingertip_mask(hand.mj_model, hand.tip_body_ids, spheres.body)
@@ -241,12 +284,14 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
     return new_state, info
 
 
-def advance(states: PlannerState, problem: Problem, config: PlannerConfig, num_steps: int):
+def advance(states: PlannerState, problem: Problem, config: PlannerConfig, num_steps: int, object_index=None):
     """Step a batch of states (leading axis B) until all are done or ``num_steps`` steps have run.
 
-    Returns ``(states, iterations)``: the loop iterations actually run (each steps all B poses).
+    ``object_index`` (B,) int: with a stacked problem (:func:`stack_problems`), pose i plans on
+    object ``object_index[i]``. Returns ``(states, iterations)``: the loop iterations actually run
+    (each steps all B poses).
     """
-    batched_step = jax.vmap(lambda s: plan_step(s, problem, config)[0])
+    batched_step = _per_pose(lambda s, one: plan_step(s, one, config)[0], problem, object_index)
 
     def keep_going(carry):
         states, i = carry
@@ -265,8 +310,8 @@ def trace(state: PlannerState, problem: Problem, config: PlannerConfig, num_step
     return jax.lax.scan(lambda s, _: plan_step(s, problem, config), state, None, length=num_steps)
 
 
-def _init_batch_fn(problem, palm_pos, palm_rot, q, config):
-    return jax.vmap(lambda p, r, qq: init_state(problem, p, r, qq, config))(palm_pos, palm_rot, q)
+def _init_batch_fn(problem, palm_pos, palm_rot, q, config, object_index=None):
+    return _per_pose(lambda p, r, qq, one: init_state(one, p, r, qq, config), problem, object_index)(palm_pos, palm_rot, q)
 
 
 # Module-level jits; the config is a traced pytree argument (its gains are leaves), only the loop
@@ -285,32 +330,64 @@ def _abstract_key(tree) -> tuple:
                           for x in leaves)
 
 
-def compiled_advance(states: PlannerState, problem: Problem, config: PlannerConfig, num_steps: int):
-    """``(compiled, compile_s)``: :func:`advance` compiled for these shapes, the config's static part
-    and ``num_steps``, from a module-level cache (``compile_s`` is 0 on a hit). Call it as
-    ``compiled(states, problem, config)``; any config with the same static part fits."""
-    key = (_abstract_key((states, problem, config)), int(num_steps), jax.config.jax_enable_x64,
-           str(jax.config.jax_default_matmul_precision))
+def _mesh_key(mesh) -> tuple | None:
+    return None if mesh is None else (tuple(mesh.axis_names), tuple(int(d.id) for d in mesh.devices.flat))
+
+
+def compiled_advance(states: PlannerState, problem: Problem, config: PlannerConfig, num_steps: int,
+                     object_index=None, mesh=None):
+    """``(compiled, compile_s)``: :func:`advance` compiled for these shapes, the config's static part,
+    ``num_steps`` and the device ``mesh`` (None: one device; else the inputs are already placed on
+    it by :func:`plan`), from a module-level cache (``compile_s`` is 0 on a hit). Call it as
+    ``compiled(states, problem, config, object_index)``; any config with the same static part fits."""
+    key = (_abstract_key((states, problem, config, object_index)), int(num_steps), jax.config.jax_enable_x64,
+           str(jax.config.jax_default_matmul_precision), _mesh_key(mesh))
     compiled = _COMPILED.get(key)
     if compiled is not None:
         return compiled, 0.0
     started = time.perf_counter()
-    compiled = _advance.lower(states, problem, config, int(num_steps)).compile()
+    compiled = _advance.lower(states, problem, config, int(num_steps), object_index).compile()
     if len(_COMPILED) >= _COMPILED_MAX:
         _COMPILED.pop(next(iter(_COMPILED)))
     _COMPILED[key] = compiled
     return compiled, time.perf_counter() - started
 
 
+def compiled_bytes(compiled) -> int | None:
+    """Device memory (bytes, per device) a compiled loop needs for its arguments, outputs and
+    temporaries (XLA's own estimate), or None where the back end does not tell."""
+    try:
+        stats = compiled.memory_analysis()
+    except Exception:  # noqa: BLE001 - not every back end implements it
+        return None
+    if stats is None:
+        return None
+    return int(stats.argument_size_in_bytes + stats.output_size_in_bytes + stats.temp_size_in_bytes
+               - stats.alias_size_in_bytes)
+
+
+class BatchTooLarge(MemoryError):
+    """The compiled loop of a batch needs more device memory than ``plan(memory_limit=...)`` allows:
+    ``needed`` and ``limit`` bytes per device, for ``rows`` batch rows (raised before the loop runs)."""
+
+    def __init__(self, needed: int, limit: int, rows: int):
+        super().__init__(f"a batch of {rows} poses needs {needed / 2**20:.0f} MiB per device, "
+                         f"more than the {limit / 2**20:.0f} MiB allowed")
+        self.needed, self.limit, self.rows = needed, limit, rows
+
+
 @full_precision
-def initial_states(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None) -> PlannerState:
-    """Batched initial states for palm poses (B, 3), (B, 3, 3); fingers start at q* unless ``q`` (B, dof)."""
+def initial_states(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, object_index=None) -> PlannerState:
+    """Batched initial states for palm poses (B, 3), (B, 3, 3); fingers start at q* unless ``q`` (B, dof).
+    ``object_index`` (B,) int: each pose's object of a stacked problem (:func:`stack_problems`)."""
     dtype = problem.gpis.centre.dtype
     palm_pos = jnp.asarray(palm_pos, dtype)
     palm_rot = jnp.asarray(palm_rot, dtype)
     if q is None:
         q = jnp.broadcast_to(jnp.asarray(problem.hand.q_star, dtype), (palm_pos.shape[0], problem.hand.q_star.shape[0]))
-    return _init_batch(problem, palm_pos, palm_rot, jnp.asarray(q, dtype), config)
+    if object_index is not None:
+        object_index = jnp.asarray(object_index, jnp.int32)
+    return _init_batch(problem, palm_pos, palm_rot, jnp.asarray(q, dtype), config, object_index)
 
 
 def _write_back(final: PlannerState, part: PlannerState, slots) -> None:
@@ -321,45 +398,107 @@ def _write_back(final: PlannerState, part: PlannerState, slots) -> None:
         whole[slots[keep]] = rows[keep]
 
 
-def _bucket(count: int) -> int:
-    """The smallest power of two >= ``count`` (>= 1)."""
-    return 1 << max(int(count) - 1, 0).bit_length()
+def _gather(final, states, slots, total: int):
+    """The whole batch on the host: ``final`` (None before the first gather) updated in place from the
+    running batch ``states`` whose row r is pose ``slots[r]``."""
+    host = jax.tree_util.tree_map(np.asarray, states)
+    if final is None:
+        final = jax.tree_util.tree_map(lambda leaf: np.zeros((total,) + leaf.shape[1:], leaf.dtype), host)
+    _write_back(final, host, slots)
+    return final
+
+
+def _bucket(count: int, multiple: int = 1) -> int:
+    """The smallest power of two >= ``count`` (>= 1), rounded up to a multiple of ``multiple`` (the
+    number of devices a batch is split over)."""
+    bucket = 1 << max(int(count) - 1, 0).bit_length()
+    return -(-bucket // multiple) * multiple
+
+
+def _place(tree, mesh, rows: bool):
+    """Put a pytree on ``mesh``: split along the leading (pose) axis when ``rows``, else replicated."""
+    if mesh is None or tree is None:
+        return tree
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    sharding = NamedSharding(mesh, PartitionSpec(mesh.axis_names[0]) if rows else PartitionSpec())
+    return jax.device_put(tree, sharding)
 
 
 @full_precision
 def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, progress=None, chunk_steps: int = 100,
-         compact: bool = True):
+         compact: bool = True, object_index=None, mesh=None, on_done=None, memory_limit: int | None = None):
     """Plan from every palm pose of a batch in one vmapped run.
 
     ``progress``: an optional callable ``progress(num_done, steps_run)`` called after each chunk of
     ``chunk_steps`` steps (one compiled call each; the chunk size does not change the results).
     ``compact``: at chunk boundaries, re-pack the poses still running into a smaller power-of-two
     bucket (module docstring: the same results up to float rounding, less work per iteration).
+    ``object_index`` (B,) int: with a stacked problem (:func:`stack_problems`), each pose's object.
+    ``mesh``: a 1-D ``jax.sharding.Mesh``: the batch is split along its axis over the mesh's devices
+    (padded with finished poses to a multiple of the device count; one SPMD program, the problem and
+    config replicated), None: the default device. ``on_done``: a callable ``on_done(k, states_k, timing)``
+    called once per object k as soon as all of its poses are done (``states_k``: host arrays of its
+    poses in batch order; ``timing``: compile_s, run_s and iterations so far), so a caller can
+    stream results out while the rest still plans.
+    ``memory_limit``: bytes per device; raises :class:`BatchTooLarge` before running a loop whose
+    compiled memory (:func:`compiled_bytes`) exceeds it.
     Returns ``(final_states, timing)`` with timing = dict(compile_s, run_s, iterations, pose_steps,
-    compiles, buckets): ``compile_s`` the time spent compiling loops not yet in the module cache
+    compiles, buckets, devices): ``compile_s`` the time spent compiling loops not yet in the module cache
     (``compiles`` of them; a first call of the initial-state jit counts whole as compile time), ``run_s``
     the rest (initial states, loop and compaction), ``iterations`` the loop iterations run, ``pose_steps`` the sum over
     iterations of the batch rows stepped (finished but not compacted poses included), ``buckets``
-    the batch sizes run.
+    the batch sizes run, ``devices`` the number of devices.
     """
     if chunk_steps < 1:
         raise OptionError(f"chunk_steps must be >= 1, got {chunk_steps}")
+    devices = 1 if mesh is None else int(mesh.devices.size)
     started, cached = time.perf_counter(), _init_batch._cache_size()
-    states = jax.block_until_ready(initial_states(problem, palm_pos, palm_rot, config, q))
+    total = int(np.shape(palm_pos)[0])
+    pad = -total % devices  # finished copies of pose 0 fill the batch up to a multiple of the devices
+    rows = np.concatenate([np.arange(total), np.zeros(pad, int)])
+    objects = None if object_index is None else np.asarray(object_index, np.int32)
+    index = None if objects is None else jnp.asarray(objects[rows])
+    states = initial_states(problem, np.asarray(palm_pos)[rows], np.asarray(palm_rot)[rows], config,
+                            None if q is None else np.asarray(q)[rows], index)
+    if pad:
+        states = states._replace(done=states.done.at[total:].set(True))
+    states, index = _place(states, mesh, True), _place(index, mesh, True)
+    problem, config = _place(problem, mesh, False), _place(config, mesh, False)
+    states = jax.block_until_ready(states)
     init_s = time.perf_counter() - started
     init_compiled = _init_batch._cache_size() > cached  # then init_s is mostly its compilation
     chunk = min(int(chunk_steps), config.max_steps)
-    compiled, compile_s = compiled_advance(states, problem, config, chunk)
+    compiled, compile_s = compiled_advance(states, problem, config, chunk, index, mesh)
+    needed = compiled_bytes(compiled)
+    if memory_limit is not None and needed is not None and needed > memory_limit:
+        raise BatchTooLarge(needed, int(memory_limit), total + pad)
     compiles = int(compile_s > 0) + int(init_compiled)
     if init_compiled:
         compile_s, init_s = compile_s + init_s, 0.0
-    total = int(states.done.shape[0])
-    final = None  # host copy of the whole batch, written back at each compaction
-    slots = np.arange(total)  # pose index of each row of the running batch; -1: padding
-    run_s, iterations, pose_steps, buckets = init_s, 0, 0, [total]
+    final = None  # host copy of the whole batch, gathered at each compaction and for on_done
+    slots = np.where(np.arange(total + pad) < total, np.arange(total + pad), -1)  # pose of each row; -1: padding
+    pending = set() if on_done is None else set(np.unique(objects if objects is not None else np.zeros(total, int)).tolist())
+    run_s, iterations, pose_steps, buckets = init_s, 0, 0, [total + pad]
+
+    def report_done(final, done_rows):
+        """Hand every object whose poses are all done to ``on_done`` (once each)."""
+        pose_done = np.ones(total, bool)
+        live = slots >= 0
+        pose_done[slots[live]] = done_rows[live]
+        owner = objects if objects is not None else np.zeros(total, int)
+        complete = [k for k in sorted(pending) if np.all(pose_done[owner == k])]
+        if complete:
+            final = _gather(final, states, slots, total)
+            progress_so_far = {"compile_s": compile_s, "run_s": run_s, "iterations": iterations}
+            for k in complete:
+                on_done(k, jax.tree_util.tree_map(lambda leaf: leaf[owner == k], final), progress_so_far)
+                pending.discard(k)
+        return final
+
     while iterations < config.max_steps:
         run_started = time.perf_counter()
-        states, ran = compiled(states, problem, config)
+        states, ran = compiled(states, problem, config, index)
         ran = int(ran)
         iterations += ran
         pose_steps += ran * len(slots)
@@ -368,28 +507,30 @@ def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, pr
         num_done = total - int(np.sum(~done[slots >= 0]))
         if progress is not None:
             progress(num_done, iterations)
+        if pending:
+            final = report_done(final, done)
         if num_done == total or ran < chunk:
             break
         running = np.flatnonzero(~done)
-        bucket = _bucket(len(running))
+        bucket = _bucket(len(running), devices)
         if compact and bucket * COMPACT_FACTOR <= len(slots):
-            host = jax.tree_util.tree_map(np.asarray, states)
-            if final is None:
-                final = jax.tree_util.tree_map(np.copy, host)
-            _write_back(final, host, slots)
-            rows = np.concatenate([running, np.full(bucket - len(running), np.flatnonzero(done)[0])])
-            slots = np.where(np.arange(bucket) < len(running), slots[rows], -1)
-            states = jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf[rows]), host)
-            compiled, seconds = compiled_advance(states, problem, config, chunk)
+            final = _gather(final, states, slots, total)
+            keep = np.concatenate([running, np.full(bucket - len(running), np.flatnonzero(done)[0])])
+            host = jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[keep], states)
+            slots = np.where(np.arange(bucket) < len(running), slots[keep], -1)
+            states = _place(jax.tree_util.tree_map(jnp.asarray, host), mesh, True)
+            index = None if index is None else _place(jnp.asarray(np.asarray(index)[keep]), mesh, True)
+            compiled, seconds = compiled_advance(states, problem, config, chunk, index, mesh)
             compile_s += seconds
             compiles += int(seconds > 0)
             buckets.append(bucket)
     jax.block_until_ready(states)
-    if final is not None:
-        _write_back(final, jax.tree_util.tree_map(np.asarray, states), slots)
-        states = jax.tree_util.tree_map(jnp.asarray, final)
+    if pending:  # a safeguard: every pose is done once the loop ends
+        final = report_done(final, np.ones(len(slots), bool))
+    if final is not None or pad:
+        states = jax.tree_util.tree_map(jnp.asarray, _gather(final, states, slots, total))
     return states, {"compile_s": compile_s, "run_s": run_s, "iterations": iterations, "pose_steps": pose_steps,
-                    "compiles": compiles, "buckets": buckets}
+                    "compiles": compiles, "buckets": buckets, "devices": devices}
 
 
 @full_precision

@@ -29,9 +29,10 @@ from gpis_jax.pipeline import fit_object
 from hands.kinematics import load_hand
 
 from . import baseline
+from .batching import device_mesh, object_rows, plan_rows
 from .config import Config
 from .grid import PalmGrid, palm_grid
-from .planner import make_problem, plan
+from .planner import make_problem
 from .result import GraspResult, result_arrays, results_document, summarize, torque_scale
 
 SWEEP_FILES = ("results.json", "grasps.npz", "success_map.png")
@@ -56,31 +57,74 @@ def device_description() -> str:
     return f"{device.platform}:{kind} ({platform.processor() or platform.machine()}, {jax.device_count()} device(s))"
 
 
+class Prepared(NamedTuple):
+    """One (hand, object) ready to plan: the fitted GPIS and its reports, the object's source, the
+    palm grid, the planning problem, and when preparing started (``time.perf_counter``)."""
+
+    model: gp.GPIS
+    fit_report: gp.FitReport
+    fidelity: dict
+    samples: object
+    source: object
+    grid: PalmGrid
+    problem: object
+    started: float
+
+
+def prepare_sweep(hand, object_spec: str, config: Config = Config(), *, scale: float | None = None,
+                  name: str | None = None, dtype=jnp.float32) -> Prepared:
+    """Fit the object's GPIS, check its fidelity (``fidelity_guard``), lay out the palm grid and build the
+    problem. ``hand``: a loaded :class:`hands.kinematics.Hand` or a hand spec (name or TOML path)."""
+    started = time.perf_counter()
+    model, fit_report, samples, source = fit_object(object_spec, config.gpis, scale=scale, name=name)
+    fidelity = fidelity_guard(model, source, config.gpis)
+    model = model.astype(dtype)
+    hand = load_hand(hand) if isinstance(hand, str) else hand
+    grid = palm_grid(hand, samples.points, np.asarray(model.centre), config.grid)
+    problem = make_problem(hand, model, samples.points, dtype)
+    return Prepared(model, fit_report, fidelity, samples, source, grid, problem, started)
+
+
+def finish_sweep(prepared: Prepared, states, timing: dict, config: Config, *, method: str, object_spec: str,
+                 scale: float | None = None, dtype=jnp.float32) -> Sweep:
+    """Judge the final states of one object's poses (``summarize``) and build its ``results.json``."""
+    problem, source = prepared.problem, prepared.source
+    mesh_distance = MeshDistance(source.mesh, name=source.name) if source.mesh is not None else None
+    result = summarize(problem, states, config, mesh_distance=mesh_distance)
+    timing = dict(timing, wall_s_total=time.perf_counter() - prepared.started)
+    summary = results_document(
+        result, hand=problem.hand, object_name=source.name, object_source=source.source, method=method,
+        fit_report=prepared.fit_report, torque_scale_m=torque_scale(problem.surface_points, problem.gpis.centre),
+        timing=timing, device=device_description(), dtype=jnp.dtype(dtype).name, config=config,
+        penetration_source="mesh" if mesh_distance is not None else "gpis", fidelity=prepared.fidelity,
+        object_spec=str(object_spec), scale=scale)
+    return Sweep(summary=summary, result=result, grid=prepared.grid, gpis=prepared.model, hand=problem.hand,
+                 surface_points=np.asarray(prepared.samples.points))
+
+
 def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, method: str = "attractor",
               scale: float | None = None, name: str | None = None, dtype=jnp.float32, progress: bool = True,
-              chunk_steps: int = 100) -> Sweep:
+              chunk_steps: int = 100, devices: int | None = 1, chunk: int | None = None) -> Sweep:
     """Plan from every pose of the grid in one batched run and evaluate the grasps (no files).
 
     ``method``: ``"attractor"`` (the paper's planner) or ``"baseline"`` (joint-space search).
     ``progress``: show a progress bar, updated every ``chunk_steps`` planning steps. ``name``: the
     object's name in the results (default: the built-in's name, or the file's; see ``object_name``).
+    ``devices``: local devices the poses are split over (None: all; ``planners.batching``), ``chunk``:
+    poses per device per batch (None: from free device memory).
     The GPIS is first measured at held-out surface samples (``fidelity_guard``: written to
     ``results.json`` as ``gpis_fidelity``; a warning suggests ``--samples N`` when the fit is poor).
     """
     if method not in METHODS:
         raise OptionError(f"run_sweep: method {method!r} unknown; methods: {', '.join(METHODS)}")
-    started = time.perf_counter()
-    model, fit_report, samples, source = fit_object(object_spec, config.gpis, scale=scale, name=name)
-    fidelity = fidelity_guard(model, source, config.gpis)
-    model = model.astype(dtype)
-    hand = load_hand(hand_spec)
-    grid = palm_grid(hand, samples.points, np.asarray(model.centre), config.grid)
-    problem = make_problem(hand, model, samples.points, dtype)
+    mesh = device_mesh(devices)
+    prepared = prepare_sweep(hand_spec, object_spec, config, scale=scale, name=name, dtype=dtype)
+    grid = prepared.grid
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(grid.palm_pos), desc=f"{hand.name} x {source.name}", unit="pose")
+        bar = tqdm(total=len(grid.palm_pos), desc=f"{prepared.problem.hand.name} x {prepared.source.name}", unit="pose")
 
     def report(done, iterations):
         if bar is not None:
@@ -90,25 +134,18 @@ def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, me
 
     if method == "baseline":
         search_started = time.perf_counter()
-        states = baseline.search(problem, grid.palm_pos, grid.palm_rot, config.baseline, config.planner, progress=report)
+        states = baseline.search(prepared.problem, grid.palm_pos, grid.palm_rot, config.baseline, config.planner,
+                                 progress=report)
         jax.block_until_ready(states)
         timing = {"compile_s": float("nan"), "run_s": time.perf_counter() - search_started, "iterations": 1}
     else:
-        states, timing = plan(problem, grid.palm_pos, grid.palm_rot, config.planner, progress=report,
-                              chunk_steps=chunk_steps)
+        (states,), timing = plan_rows([prepared.problem], object_rows([grid]), config.planner, mesh=mesh, chunk=chunk,
+                                      progress=report, chunk_steps=chunk_steps)
+        timing.pop("per_object")
     if bar is not None:
         bar.close()
-    mesh_distance = MeshDistance(source.mesh, name=source.name) if source.mesh is not None else None
-    result = summarize(problem, states, config, mesh_distance=mesh_distance)
-    timing["wall_s_total"] = time.perf_counter() - started
-    summary = results_document(
-        result, hand=hand, object_name=source.name, object_source=source.source, method=method,
-        fit_report=fit_report, torque_scale_m=torque_scale(problem.surface_points, problem.gpis.centre),
-        timing=timing, device=device_description(), dtype=jnp.dtype(dtype).name, config=config,
-        penetration_source="mesh" if mesh_distance is not None else "gpis", fidelity=fidelity,
-        object_spec=str(object_spec), scale=scale)
-    return Sweep(summary=summary, result=result, grid=grid, gpis=model, hand=hand,
-                 surface_points=np.asarray(samples.points))
+    return finish_sweep(prepared, states, timing, config, method=method, object_spec=object_spec, scale=scale,
+                        dtype=dtype)
 
 
 def write_sweep(sweep: Sweep, out_dir, force: bool = False):

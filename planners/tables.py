@@ -4,21 +4,27 @@ Runs (each once, shared between tables when their configs agree):
 - Table I: attractor planner, ``dora`` and ``allegro``, on each object (``configs/table1.toml``);
 - Table II: baseline vs attractor planner on the 3-finger hand (``configs/table2.toml``);
 - Table III: mean Ferrari-Canny quality of the feasible grasps, CoF 0.6 (``configs/table3.toml``).
+Opt-in (``compute_tables(..., validate=ValidationConfig(...))``, it costs a physics validation of every
+run): each distinct run's feasible grasps validated in MuJoCo (:mod:`planners.validate`), and the share
+of them held in test A (lift) and test B (six pushes): "held in physics (test A / test B), share of
+feasible", beside Table I and in the per-run table. Without it the tables are exactly as before.
 :func:`write_tables` writes ``DIR/tables.md``, ``DIR/tables.json``, per-run sweep files under
-``DIR/runs/``, and ``DIR/fig3_<object>.png``, ``DIR/fig8.png``, ``DIR/fig9.png``, ``DIR/fig10.png``.
+``DIR/runs/`` (with ``validation.json`` / ``validation.npz`` when validated), and ``DIR/fig3_<object>.png``,
+``DIR/fig8.png``, ``DIR/fig9.png``, ``DIR/fig10.png``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import NamedTuple
 
 from gpis_jax import files
-from gpis_jax.errors import ConfigError
+from gpis_jax.errors import ConfigError, ValidationError
 from gpis_jax.objects import object_name
 
-from .config import Config, apply_overrides, load_config, paper_method, shipped_config
+from .config import Config, ValidationConfig, apply_overrides, load_config, paper_method, shipped_config
 from .sweep import SWEEP_FILES, Sweep, run_sweep, write_sweep
 
 PAPER_OBJECTS = ("teacan", "mustard_bottle", "banana")
@@ -39,13 +45,15 @@ VARIANTS = ("paper", "improved")  # the paper's method (configs/paper.toml) and 
 
 class Tables(NamedTuple):
     """What :func:`compute_tables` returns: payload (the ``tables.json`` dict), markdown (``tables.md``),
-    runs (run name -> :class:`~planners.sweep.Sweep`), labels (object labels, in order), configs."""
+    runs (run name -> :class:`~planners.sweep.Sweep`), labels (object labels, in order), configs, and
+    validations (run name -> :class:`~planners.validate.ValidationRun`; empty unless validated)."""
 
     payload: dict
     markdown: str
     runs: dict
     labels: tuple
     configs: dict
+    validations: dict | None = None
 
 
 def table_configs(config_path=None, *, poses: int | None = None, max_steps: int | None = None,
@@ -93,6 +101,27 @@ def _quality(value):
     return f"{value:.4f}"
 
 
+def _share(value):
+    return "-" if value is None else _percent(value)
+
+
+def _held_cell(held: dict) -> str:
+    """A "held in physics (test A / test B)" cell: "-" without a validated feasible grasp."""
+    if not held["validated"]:
+        return "-"
+    return f"{_share(held['lift'])} / {_share(held['push'])} (n={held['validated']})"
+
+
+def held_in_physics(run) -> dict:
+    """The physics line of a run from its :class:`~planners.validate.ValidationRun`: the shares of the
+    validated feasible grasps held in test A (``lift``) and test B (``push``; None: no such grasp, or
+    the test not run), how many were validated, how many the sweep had, and the time it took."""
+    group = run.document["by_group"]["feasible"]
+    return {"lift": group["held_lift_rate"], "push": group["held_push_rate"], "held": group["held_rate"],
+            "validated": group["validated"], "feasible": run.document["sweep_feasible"],
+            "validation_s": run.document["timing"]["wall_s_total"]}
+
+
 def run_facts(summary: dict) -> dict:
     """The per-run line of the tables from a sweep's ``results.json`` dict."""
     return {"converged_rate": summary["converged_rate"], "feasible_rate": summary["feasible_rate"],
@@ -104,13 +133,29 @@ def run_facts(summary: dict) -> dict:
             "compile_s": summary["timing"]["compile_s"], "poses": summary["poses"], "device": summary["device"]}
 
 
-def compute_tables(objects=PAPER_OBJECTS, configs: dict | None = None, *, progress: bool = True) -> Tables:
-    """Run every sweep the tables need (each distinct one once) and build the tables. Writes nothing."""
+def compute_tables(objects=PAPER_OBJECTS, configs: dict | None = None, *, progress: bool = True,
+                   validate: ValidationConfig | None = None, validate_limit: int | None = None) -> Tables:
+    """Run every sweep the tables need (each distinct one once) and build the tables. Writes nothing.
+
+    ``validate``: the protocol (``[validation]``) to validate each distinct sweep's feasible grasps
+    with, right after it is planned (its ``grasps`` is replaced by "feasible"; at most the first
+    ``validate_limit`` of them per sweep); adds "held in physics (test A / test B), share of feasible"
+    to the markdown and ``table1_held``, ``runs[*].held_in_physics`` and ``validation`` to the payload.
+    None (the default): no physics, the tables exactly as without this option."""
+    from .validate import sweep_grasps, validate_sweep_grasps
+
     configs = configs or table_configs()
     objects = tuple(objects)
     labels = tuple(object_name(o) for o in objects)
     cache: dict = {}
     runs: dict[str, Sweep] = {}
+    validation = None if validate is None else dataclasses.replace(validate, grasps="feasible")
+    if validation is not None:
+        validation.validate("validation")  # a bad protocol or limit fails here, before any planning
+        if validate_limit is not None and validate_limit < 0:
+            raise ValidationError(f"--limit {validate_limit}: must be >= 0")
+    checks: dict = {}  # cache key -> ValidationRun
+    validations: dict = {}  # run name -> ValidationRun
 
     def get(hand, obj, method, config: Config, variant: str = "improved") -> Sweep:
         if variant == "paper":
@@ -120,7 +165,12 @@ def compute_tables(objects=PAPER_OBJECTS, configs: dict | None = None, *, progre
         if key not in cache:
             cache[key] = run_sweep(hand, obj, config, method=method, progress=progress)
             name = run_name(hand, obj, method, variant)  # the first run of a name is Table I's / II's
-            runs[name if name not in runs else f"{name}_{len(runs)}"] = cache[key]
+            name = name if name not in runs else f"{name}_{len(runs)}"
+            runs[name] = cache[key]
+            if validation is not None:
+                grasps = sweep_grasps(cache[key], zero_level_resolution=validation.zero_level_resolution)
+                checks[key] = validations[name] = validate_sweep_grasps(grasps, validation, limit=validate_limit,
+                                                                        progress=progress)
         return cache[key]
 
     def table(rows_of):
@@ -159,6 +209,18 @@ def compute_tables(objects=PAPER_OBJECTS, configs: dict | None = None, *, progre
     t1c = rates(table1, "feasible_rate")
     md.append(_markdown_table("Table I (ours): feasible rate (on the surface, collision-free, self-collision-free, "
                               "force closure)", labels, [(row_name(r), t1c[r], None) for r in t1c], _percent))
+    if validation is not None:
+        sweep_key = {id(sweep): key for key, sweep in cache.items()}
+        t1h = {row: {label: held_in_physics(checks[sweep_key[id(sweep)]]) for label, sweep in cells.items()}
+               for row, cells in table1.items()}
+        limited = "" if validate_limit is None else f", the first {validate_limit} feasible grasps of each run"
+        md.append(_markdown_table(
+            "Table I (ours, physics): held in physics (test A / test B), share of feasible", labels,
+            [(row_name(r), t1h[r], None) for r in t1h], _held_cell).rstrip("\n")
+            + f"\n\nMuJoCo validation ({', '.join(validation.test_names)}{limited}; planners/validate.py): test A "
+            f"lifts {100 * validation.lift_height:g} cm and holds {validation.hold_s:g} s, test B pushes with "
+            f"{validation.push_force_per_kg:g} N/kg along +-x, +-y, +-z; n = feasible grasps validated; "
+            "- = no feasible grasp (or the test not run).\n")
     t2 = rates(table2, "feasible_rate")
     md.append(_markdown_table("Table II: feasible rate, baseline vs proposed (3-finger hand, the same grasp-level test)",
                               labels, [(row_name(r), t2[r], paper_value("table2", r)) for r in t2], _percent))
@@ -169,19 +231,32 @@ def compute_tables(objects=PAPER_OBJECTS, configs: dict | None = None, *, progre
     md.append(_markdown_table("Table III: average quality of feasible grasps (Ferrari-Canny, CoF "
                               f"{configs['table3'].quality.friction})", labels,
                               [(row_name(r), t3[r], paper_value("table3", r)) for r in t3], _quality))
-    md.append("### Per run\n\n| hand | object | method | converged | feasible | mean quality (feasible) | median steps (converged) | us/pose-step | planning s | compile s |\n|---|---|---|---|---|---|---|---|---|---|")
+    header = "### Per run\n\n| hand | object | method | converged | feasible | mean quality (feasible) | median steps (converged) | us/pose-step | planning s | compile s |\n|---|---|---|---|---|---|---|---|---|---|"
+    if validation is not None:
+        header = header.replace(" compile s |\n", " compile s | held in physics A / B (share of feasible) |\n") + "---|"
+    md.append(header)
     per_run = []
-    for (hand, obj, method, variant, _), sweep in cache.items():
+    for key, sweep in cache.items():
+        hand, obj, method, variant, _ = key
         facts = run_facts(sweep.summary)
         per_run.append({"hand": hand, "object": obj, "method": method, "variant": variant, **facts})
-        md.append(f"| {hand} | {object_name(obj)} | {method if method == 'baseline' else f'{method} ({variant})'} | {_percent(facts['converged_rate'])} | {_percent(facts['feasible_rate'])} "
-                  f"| {facts['quality_mean_feasible']:.4f} | {facts['median_steps_converged']} | {facts['us_per_pose_step']:.1f} "
-                  f"| {facts['wall_s_plan']:.1f} | {facts['compile_s']:.1f} |")
+        line = (f"| {hand} | {object_name(obj)} | {method if method == 'baseline' else f'{method} ({variant})'} | {_percent(facts['converged_rate'])} | {_percent(facts['feasible_rate'])} "
+                f"| {facts['quality_mean_feasible']:.4f} | {facts['median_steps_converged']} | {facts['us_per_pose_step']:.1f} "
+                f"| {facts['wall_s_plan']:.1f} | {facts['compile_s']:.1f} |")
+        if validation is not None:
+            per_run[-1]["held_in_physics"] = held_in_physics(checks[key])
+            line += f" {_held_cell(per_run[-1]['held_in_physics'])} |"
+        md.append(line)
     md.append(f"\nDevice: {per_run[0]['device'] if per_run else '?'}\n")
     payload = {"paper": PAPER, "table1": t1, "table1_feasible": t1c, "table2": t2, "table2_converged": t2c, "table3": t3,
                "runs": per_run,
                "configs": {k: v.to_dict() for k, v in configs.items()}}
-    return Tables(payload=payload, markdown="\n".join(md), runs=runs, labels=labels, configs=configs)
+    if validation is not None:
+        payload["table1_held"] = t1h
+        payload["validation"] = {"config": dataclasses.asdict(validation), "limit": validate_limit,
+                                 "tests": list(validation.test_names)}
+    return Tables(payload=payload, markdown="\n".join(md), runs=runs, labels=labels, configs=configs,
+                  validations=validations)
 
 
 def check_tables_writable(out_dir, force: bool = False) -> Path:
@@ -190,15 +265,20 @@ def check_tables_writable(out_dir, force: bool = False) -> Path:
 
 
 def write_tables(tables: Tables, out_dir, force: bool = False) -> list[Path]:
-    """Write tables.md/json, Figs. 3 and 8-10 and every run's sweep files under ``runs/``."""
+    """Write tables.md/json, Figs. 3 and 8-10 and every run's sweep files under ``runs/`` (and its
+    validation files, when validated)."""
     from .figures import fig3, trace_figures
+    from .validate import VALIDATION_FILES, write_validation
 
+    validations = tables.validations or {}
     out = check_tables_writable(out_dir, force)
     for name in tables.runs:
-        files.check_writable(out / "runs" / name, SWEEP_FILES, force)
+        files.check_writable(out / "runs" / name, SWEEP_FILES + (VALIDATION_FILES if name in validations else ()), force)
     paths = []
     for name, sweep in tables.runs.items():
         paths += write_sweep(sweep, out / "runs" / name, force=force)
+        if name in validations:
+            paths += write_validation(validations[name], out / "runs" / name, force=force)
     figures = {f"fig3_{label}.png": files.figure_bytes(fig3(label, tables.runs[run_name("dora", label, "baseline")],
                                                             tables.runs[run_name("dora", label, "attractor")]))
                for label in tables.labels}

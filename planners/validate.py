@@ -36,6 +36,8 @@ the object; else ``slipped``. Never is an unstable or rejected grasp counted as 
 
 Compute apart from files: :func:`validate_grasps` (a scene and arrays in, arrays out),
 :func:`validate_sweep` (reads a sweep directory, returns :class:`ValidationRun`),
+:func:`validate_sweep_grasps` (the same for an in-memory sweep, :func:`sweep_grasps`; the tables use
+it), :func:`rollout_trajectory` (the recorded states of one grasp's rollout, for a video),
 :func:`write_validation` (``validation.json`` + ``validation.npz``, atomically, never over an
 existing result without ``force``). Frames: the planning run's world frame; metres, radians
 (``_deg``: degrees), seconds.
@@ -67,6 +69,7 @@ PUSH_DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0,
 PUSH_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
 VALIDATION_FILES = ("validation.json", "validation.npz")
 GRASP_SELECTIONS = ("feasible", "converged", "feasible_or_converged", "all")
+PHASES = ("pregrasp", "approach", "close", "settle", "lift", "hold") + tuple(f"push {d}" for d in PUSH_NAMES)
 
 
 # ------------------------------------------------------------------------------ pre-grasp (host)
@@ -148,11 +151,12 @@ class _Rollouts:
 
 
 def _simulate(sim: Simulator, scene: Scene, rollouts: _Rollouts, control_fn, config: ValidationConfig,
-              judge_drop: bool) -> None:
+              judge_drop: bool, on_chunk=None) -> None:
     """Run every rollout its ``total`` steps in chunks of ``check_s``, checking after each chunk
     (module docstring, step 5). ``control_fn(indices, first_step, steps)`` gives the controls
     (len(indices), steps, ncontrol). Sets ``rollouts.outcome`` to UNSTABLE / DROPPED where a check
-    decides it; the others stay NOT_RUN for the caller to judge at the end."""
+    decides it; the others stay NOT_RUN for the caller to judge at the end. ``on_chunk(indices)``,
+    if given, is called after each chunk with the rollouts it advanced (it only reads them)."""
     check = max(1, int(round(config.check_s / config.timestep)))
     data = mujoco.MjData(scene.model)
     while True:
@@ -167,6 +171,8 @@ def _simulate(sim: Simulator, scene: Scene, rollouts: _Rollouts, control_fn, con
             controls = control_fn(group, int(start), steps)
             rollouts.states[group] = sim.run(rollouts.gravity[group], rollouts.states[group], controls)
             rollouts.done[group] += steps
+            if on_chunk is not None:
+                on_chunk(group)
         states = rollouts.states[alive]
         expected = rollouts.start_time[alive] + rollouts.done[alive] * config.timestep
         bad = ~np.all(np.isfinite(states), axis=1) | (np.abs(states[:, 0] - expected) > 0.5 * config.timestep)
@@ -236,11 +242,14 @@ def _grasp_outcome(rejected, close_unstable, lift, push) -> int:
 
 
 def validate_grasps(scene: Scene, palm_pos, palm_rot, q, config: ValidationConfig = ValidationConfig(),
-                    *, progress=None) -> Validation:
+                    *, progress=None, record=None) -> Validation:
     """Validate G grasps in ``scene`` (module docstring): palm_pos (G, 3) m, palm_rot (G, 3, 3),
     q (G, dof) rad, world frame. ``progress(done)``: called after each batch of ``config.batch``
-    grasps. Returns a :class:`Validation` (host arrays); writes nothing. Deterministic: the same
-    inputs give the same outcomes (independent of ``batch`` and the back end's threads)."""
+    grasps. ``record(grasp, phase, state)``: called with the full physics state (nstate,) of grasp
+    ``grasp`` at pre-grasp and after every chunk of ``check_s`` (phase one of PHASES, push branches
+    ``"push +x"`` ...; see :func:`rollout_trajectory`); it only reads, the outcomes stay the same.
+    Returns a :class:`Validation` (host arrays); writes nothing. Deterministic: the same inputs give
+    the same outcomes (independent of ``batch`` and the back end's threads)."""
     if not scene.has_object:
         raise ValidationError("validate_grasps needs a scene with an object")
     palm_pos, palm_rot, q = (np.asarray(a, float) for a in (palm_pos, palm_rot, q))
@@ -273,6 +282,8 @@ def validate_grasps(scene: Scene, palm_pos, palm_rot, q, config: ValidationConfi
             for row, g in enumerate(batch):
                 pre_pos[row], out["q_open"][g], out["q_target"][g] = pregrasp(hand, palm_pos[g], palm_rot[g], q[g], config)
                 state = scene.initial_state(pre_pos[row], palm_rot[g], out["q_open"][g])
+                if record is not None:
+                    record(int(g), "pregrasp", state)
                 contact = scene.contacts(state, data)
                 out["pregrasp_depth"][g], out["pregrasp_self_overlap"][g] = contact["object_depth"], contact["self_depth"]
                 if max(contact["object_depth"], contact["self_depth"]) > config.pregrasp_penetration:
@@ -284,7 +295,7 @@ def validate_grasps(scene: Scene, palm_pos, palm_rot, q, config: ValidationConfi
             grasps = batch[keep]
             if grasps.size:
                 _validate_batch(sim, scene, config, grasps, pre_pos[keep], palm_pos, palm_rot, out, np.array(states),
-                                tests, (n_approach, n_close, n_settle, n_lift, n_hold, n_push), force, lift_axis)
+                                tests, (n_approach, n_close, n_settle, n_lift, n_hold, n_push), force, lift_axis, record)
             if progress is not None:
                 progress(int(batch[-1]) + 1)
         steps = sim.steps
@@ -297,8 +308,10 @@ def validate_grasps(scene: Scene, palm_pos, palm_rot, q, config: ValidationConfi
     return Validation(timing=timing, **out)
 
 
-def _validate_batch(sim, scene, config, grasps, pre_pos, palm_pos, palm_rot, out, states, tests, steps, force, lift_axis):
-    """Steps 2-5 of the protocol for the grasps ``grasps`` (indices) that passed the pre-grasp check."""
+def _validate_batch(sim, scene, config, grasps, pre_pos, palm_pos, palm_rot, out, states, tests, steps, force, lift_axis,
+                    record=None):
+    """Steps 2-5 of the protocol for the grasps ``grasps`` (indices) that passed the pre-grasp check;
+    ``record``: see :func:`validate_grasps`."""
     n_approach, n_close, n_settle, n_lift, n_hold, n_push = steps
     plan_pos, plan_rot = palm_pos[grasps], palm_rot[grasps]
     plan_quat = mat_to_quat(plan_rot)
@@ -317,7 +330,15 @@ def _validate_batch(sim, scene, config, grasps, pre_pos, palm_pos, palm_rot, out
 
     closing = _Rollouts(states, np.zeros(len(grasps), bool), np.full(len(grasps), n_approach + n_close + n_settle),
                         reference_pos, reference_rot)
-    _simulate(sim, scene, closing, close_controls, config, judge_drop=False)
+
+    def record_closing(rows):
+        for row in rows:
+            done = closing.done[row]
+            phase = "approach" if done <= n_approach else ("close" if done <= n_approach + n_close else "settle")
+            record(int(grasps[row]), phase, closing.states[row])
+
+    _simulate(sim, scene, closing, close_controls, config, judge_drop=False,
+              on_chunk=None if record is None else record_closing)
     _, _, object_pos, _ = scene.poses(closing.states)
     out["close_displacement"][grasps] = np.linalg.norm(object_pos - scene.object_com, axis=1)
     close_unstable = closing.outcome == UNSTABLE
@@ -348,7 +369,14 @@ def _validate_batch(sim, scene, config, grasps, pre_pos, palm_pos, palm_rot, out
             push = np.where(is_lift[rows, None], 0.0, force * PUSH_DIRECTIONS[np.maximum(branch_kind[rows], 0)])
             return scene.controls(targets, palm, quat, np.broadcast_to(push[:, None], (len(rows), n, 3)))
 
-        _simulate(sim, scene, branches, branch_controls, config, judge_drop=True)
+        def record_branches(rows):
+            for row in rows:
+                kind = branch_kind[row]
+                phase = (("lift" if branches.done[row] <= n_lift else "hold") if kind == -1 else f"push {PUSH_NAMES[kind]}")
+                record(int(grasps[branch_grasp[row]]), phase, branches.states[row])
+
+        _simulate(sim, scene, branches, branch_controls, config, judge_drop=True,
+                  on_chunk=None if record is None else record_branches)
         outcome, moved, turned = _judge(scene, branches, config)
         for k in range(len(branch_grasp)):
             g = grasps[branch_grasp[k]]
@@ -362,6 +390,54 @@ def _validate_batch(sim, scene, config, grasps, pre_pos, palm_pos, palm_rot, out
             out["lift"][g] = UNSTABLE if "lift" in tests else NOT_RUN
             out["push"][g] = UNSTABLE if "push" in tests else NOT_RUN
         out["outcome"][g] = _grasp_outcome(False, close_unstable[row], out["lift"][g], out["push"][g])
+
+
+class Trajectory(NamedTuple):
+    """One grasp's validation rollout (:func:`rollout_trajectory`), T recorded states: time (T,) s
+    since pre-grasp, phase (T,) (names of PHASES), states (T, nstate) full physics states of the
+    :class:`~planners.physics.Scene`, test ("lift" or a push direction of PUSH_NAMES), outcome (int
+    index into OUTCOMES: of that test, or ``pregrasp_penetration`` / ``unstable``) and validation (the
+    :class:`Validation` of this one grasp, G = 1)."""
+
+    time: np.ndarray
+    phase: tuple
+    states: np.ndarray
+    test: str
+    outcome: int
+    validation: Validation
+
+
+def rollout_trajectory(scene: Scene, palm_pos, palm_rot, q, config: ValidationConfig = ValidationConfig(), *,
+                       test: str = "lift", frame_s: float | None = None) -> Trajectory:
+    """The states of ONE grasp's validation rollout (palm_pos (3,) m, palm_rot (3, 3), q (dof,) rad):
+    pre-grasp, approach, close, settle, then test ``test`` ("lift": lift and hold; or one push
+    direction, e.g. "+x"), recorded every ``check_s`` by :func:`validate_grasps` itself (the same
+    scene, controls and checks; nothing is simulated twice). ``frame_s``: record every this long
+    instead (it becomes ``check_s`` of this run: the solver's warm start restarts at each check, so
+    the rollout can differ slightly from one checked every ``check_s``). States that are not finite
+    (an unstable end) are left out."""
+    names = ("lift",) + PUSH_NAMES
+    if test not in names:
+        raise ValidationError(f"test {test!r} unknown; tests: {', '.join(names)}")
+    config = dataclasses.replace(config, tests="lift" if test == "lift" else "push", batch=1,
+                                 check_s=config.check_s if frame_s is None else float(frame_s))
+    config.validate("validation")
+    keep = {"pregrasp", "approach", "close", "settle"} | ({"lift", "hold"} if test == "lift" else {f"push {test}"})
+    recorded = []
+
+    def record(grasp, phase, state):
+        if phase in keep and np.all(np.isfinite(state)):
+            recorded.append((phase, np.array(state, float)))
+
+    validation = validate_grasps(scene, np.asarray(palm_pos, float)[None], np.asarray(palm_rot, float)[None],
+                                 np.asarray(q, float)[None], config, record=record)
+    states = np.array([state for _, state in recorded])
+    if validation.outcome[0] in (PREGRASP_PENETRATION, UNSTABLE):
+        outcome = int(validation.outcome[0])
+    else:
+        outcome = int(validation.lift[0] if test == "lift" else validation.push[0, PUSH_NAMES.index(test)])
+    return Trajectory(time=scene.time(states) - scene.time(states[0]), phase=tuple(phase for phase, _ in recorded),
+                      states=states, test=test, outcome=outcome, validation=validation)
 
 
 # ------------------------------------------------------------------------- sweeps and their files
@@ -386,6 +462,41 @@ def _gpis_config(summary: dict):
     return section_from_dict(GPISConfig, dict(summary.get("config", {}).get("gpis", {})), "gpis")
 
 
+def _object_mesh(summary: dict, arrays: dict, *, scale: float | None, zero_level_resolution: int, model=None):
+    """(mesh, mesh_source, object name) of the object a sweep planned on, rebuilt from its
+    ``results.json`` record (:func:`load_sweep`); ``model``: the GPIS it planned on, if at hand (for a
+    point cloud; else refitted with the sweep's ``[gpis]`` config)."""
+    from gpis_jax.objects import load_object
+
+    record = summary.get("object", {})
+    name, source = record.get("name", ""), record.get("source", "builtin")
+    # the spec the sweep was given (a renamed built-in keeps its real spec); older files: name/source
+    spec = record.get("spec") or (name if source == "builtin" else source)
+    if scale is None:
+        scale = record.get("scale")
+    loaded = load_object(spec, scale=scale)
+    if loaded.mesh is not None:
+        mesh, mesh_source = loaded.mesh, "mesh"
+    else:
+        from gpis_jax.fidelity import zero_level_mesh
+        from gpis_jax.pipeline import fit_object
+
+        if model is None:
+            model = fit_object(spec, _gpis_config(summary), scale=scale).model
+        mesh, mesh_source = zero_level_mesh(model, resolution=zero_level_resolution), "gpis_zero_level"
+    samples = arrays.get("surface_points")
+    if samples is not None and len(samples) and loaded.mesh is not None:
+        from gpis_jax.mesh_distance import MeshDistance
+
+        distance = np.abs(MeshDistance(mesh, name=loaded.name)(np.asarray(samples, float)))
+        if float(np.max(distance)) > 0.002:
+            raise ValidationError(
+                f"the object rebuilt from results.json ({spec}) is up to {1000 * float(np.max(distance)):.1f} mm away from "
+                f"the sweep's surface samples: not the object that was planned on (a sweep run with --scale needs the "
+                f"same --scale here)")
+    return mesh, mesh_source, loaded.name
+
+
 def load_sweep(sweep_dir, *, hand_spec: str | None = None, scale: float | None = None,
                zero_level_resolution: int = 48) -> SweepGrasps:
     """Read a sweep directory (``results.json`` + ``grasps.npz``) and rebuild its hand and object.
@@ -396,7 +507,6 @@ def load_sweep(sweep_dir, *, hand_spec: str | None = None, scale: float | None =
     through the sweep's GPIS surface samples (within 2 mm) and the hand must have the recorded dof
     and fingers, else :class:`ValidationError`. Point clouds: the GPIS (refitted with the sweep's
     ``[gpis]`` config) zero-level mesh stands in for the mesh."""
-    from gpis_jax.objects import load_object
     from hands.kinematics import load_hand
 
     folder = Path(sweep_dir)
@@ -424,32 +534,39 @@ def load_sweep(sweep_dir, *, hand_spec: str | None = None, scale: float | None =
                               f"the sweep's ({recorded.get('dof')} dof, fingers {', '.join(recorded.get('fingers', []))})")
     if arrays["q"].shape[1:] != (hand.dof,):
         raise ValidationError(f"grasps.npz q has shape {arrays['q'].shape}, hand {hand.name!r} has {hand.dof} dof")
-    record = summary.get("object", {})
-    name, source = record.get("name", ""), record.get("source", "builtin")
-    # the spec the sweep was given (a renamed built-in keeps its real spec); older files: name/source
-    spec = record.get("spec") or (name if source == "builtin" else source)
-    if scale is None:
-        scale = record.get("scale")
-    loaded = load_object(spec, scale=scale)
-    if loaded.mesh is not None:
-        mesh, mesh_source = loaded.mesh, "mesh"
+    mesh, mesh_source, object_name = _object_mesh(summary, arrays, scale=scale,
+                                                  zero_level_resolution=zero_level_resolution)
+    return SweepGrasps(summary, arrays, hand, mesh, mesh_source, object_name)
+
+
+def recorded_protocol(sweep_dir, summary: dict | None = None) -> ValidationConfig:
+    """The protocol that judged a sweep directory's grasps: the ``[validation]`` recorded in its
+    ``validation.json``, else the one in its ``results.json`` config (``summary``), else the defaults."""
+    from gpis_jax.config import section_from_dict
+
+    path = Path(sweep_dir) / "validation.json"
+    if path.is_file():
+        try:
+            recorded = json.loads(path.read_text())["config"]["validation"]
+        except (OSError, ValueError, KeyError, TypeError) as error:
+            raise ValidationError(f"{path}: cannot read its [validation] config ({error!r}); validate again "
+                                  "with --force") from None
     else:
-        from gpis_jax.fidelity import zero_level_mesh
-        from gpis_jax.pipeline import fit_object
+        recorded = (summary or {}).get("config", {}).get("validation", {})
+    return section_from_dict(ValidationConfig, dict(recorded), "validation")
 
-        model = fit_object(spec, _gpis_config(summary), scale=scale).model
-        mesh, mesh_source = zero_level_mesh(model, resolution=zero_level_resolution), "gpis_zero_level"
-    samples = arrays.get("surface_points")
-    if samples is not None and len(samples) and loaded.mesh is not None:
-        from gpis_jax.mesh_distance import MeshDistance
 
-        distance = np.abs(MeshDistance(mesh, name=loaded.name)(np.asarray(samples, float)))
-        if float(np.max(distance)) > 0.002:
-            raise ValidationError(
-                f"the object rebuilt from results.json ({spec}) is up to {1000 * float(np.max(distance)):.1f} mm away from "
-                f"the sweep's surface samples: not the object that was planned on (a sweep run with --scale needs the "
-                f"same --scale here)")
-    return SweepGrasps(summary, arrays, hand, mesh, mesh_source, loaded.name)
+def sweep_grasps(sweep, *, zero_level_resolution: int = 48) -> SweepGrasps:
+    """An in-memory :class:`planners.sweep.Sweep` as :func:`load_sweep` would read it back from the
+    files :func:`planners.sweep.write_sweep` writes (the same arrays, :func:`planners.result.result_arrays`),
+    without writing them: its own hand, and its object rebuilt and checked as there (a point cloud's
+    zero level from the GPIS it planned on)."""
+    from .result import result_arrays
+
+    arrays = result_arrays(sweep.result, sweep.grid, sweep.surface_points)
+    mesh, mesh_source, object_name = _object_mesh(sweep.summary, arrays, scale=None, model=sweep.gpis,
+                                                  zero_level_resolution=zero_level_resolution)
+    return SweepGrasps(sweep.summary, arrays, sweep.hand, mesh, mesh_source, object_name)
 
 
 def select_grasps(arrays: dict, which: str, limit: int | None = None) -> np.ndarray:
@@ -538,17 +655,22 @@ def validation_arrays(validation: Validation, indices: np.ndarray, arrays: dict)
 
 def validate_sweep(sweep_dir, config: ValidationConfig = ValidationConfig(), *, limit: int | None = None,
                    hand_spec: str | None = None, scale: float | None = None, progress: bool = False) -> ValidationRun:
-    """Validate a sweep directory's grasps (``config.grasps``, at most ``limit``): read it, build the
-    scene, run :func:`validate_grasps`; returns the documents, writes nothing."""
-    from .convex import convex_pieces
-    from .physics import build_scene
-
+    """Validate a sweep directory's grasps (``config.grasps``, at most ``limit``): read it
+    (:func:`load_sweep`), then :func:`validate_sweep_grasps`; returns the documents, writes nothing."""
     started = time.perf_counter()
     sweep = load_sweep(sweep_dir, hand_spec=hand_spec, scale=scale, zero_level_resolution=config.zero_level_resolution)
+    return validate_sweep_grasps(sweep, config, limit=limit, progress=progress, started=started)
+
+
+def validate_sweep_grasps(sweep: SweepGrasps, config: ValidationConfig = ValidationConfig(), *,
+                          limit: int | None = None, progress: bool = False, started: float | None = None) -> ValidationRun:
+    """Validate the grasps of a sweep read back (:func:`load_sweep`) or held in memory
+    (:func:`sweep_grasps`): select ``config.grasps`` (at most ``limit``), build the scene, run
+    :func:`validate_grasps`; returns the documents, writes nothing. ``started``: the
+    ``time.perf_counter()`` that ``wall_s_total`` counts from (default: now)."""
+    started = time.perf_counter() if started is None else started
     indices = select_grasps(sweep.arrays, config.grasps, limit)
-    pieces = convex_pieces(sweep.mesh, convex_tolerance=config.convex_tolerance, coacd_threshold=config.coacd_threshold,
-                           coacd_max_hulls=config.coacd_max_hulls, coacd_seed=config.coacd_seed)
-    scene = build_scene(sweep.hand, pieces.pieces, sweep.mesh, config)
+    scene, pieces = sweep_scene(sweep, config)
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -569,6 +691,17 @@ def validate_sweep(sweep_dir, config: ValidationConfig = ValidationConfig(), *, 
                                    pieces_method=pieces.method, mesh_source=sweep.mesh_source,
                                    wall_s_total=time.perf_counter() - started)
     return ValidationRun(document, validation_arrays(validation, indices, arrays))
+
+
+def sweep_scene(sweep: SweepGrasps, config: ValidationConfig = ValidationConfig()):
+    """(the validation :class:`~planners.physics.Scene` of a sweep's hand and object, the object's
+    convex pieces (:func:`planners.convex.convex_pieces`, with their ``method``))."""
+    from .convex import convex_pieces
+    from .physics import build_scene
+
+    pieces = convex_pieces(sweep.mesh, convex_tolerance=config.convex_tolerance, coacd_threshold=config.coacd_threshold,
+                           coacd_max_hulls=config.coacd_max_hulls, coacd_seed=config.coacd_seed)
+    return build_scene(sweep.hand, pieces.pieces, sweep.mesh, config), pieces
 
 
 def write_validation(run: ValidationRun, sweep_dir, force: bool = False) -> list[Path]:

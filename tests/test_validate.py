@@ -18,8 +18,8 @@ from hands.kinematics import load_hand
 from planners.config import ValidationConfig
 from planners.convex import convex_pieces
 from planners.physics import build_scene, hold_still
-from planners.validate import (DROPPED, HELD, NOT_RUN, OUTCOMES, PREGRASP_PENETRATION, pregrasp, select_grasps,
-                               validate_grasps)
+from planners.validate import (DROPPED, HELD, NOT_RUN, OUTCOMES, PREGRASP_PENETRATION, pregrasp, rollout_trajectory,
+                               select_grasps, validate_grasps)
 
 BOX_CENTRE = np.array([0.215, 0.0, 0.0])  # between the pads, 10 cm in front of the palm face
 
@@ -92,6 +92,25 @@ def test_same_inputs_give_the_same_outcomes(box_scene, firm_and_away):
             np.testing.assert_array_equal(getattr(other, name), getattr(first, name))
         for name in ("lift_displacement", "push_displacement", "close_displacement"):
             np.testing.assert_allclose(getattr(other, name), getattr(first, name), rtol=0, atol=1e-9)
+
+
+def test_rollout_trajectory_is_the_validation_rollout(box_scene, firm_and_away):
+    (palm_pos, palm_rot, q), result = firm_and_away
+    config = ValidationConfig()
+    trajectory = rollout_trajectory(box_scene, palm_pos[0], palm_rot[0], q[0], config)
+    # recorded by the validation itself: the same lift, the same outcome and displacement
+    assert trajectory.outcome == result.lift[0] == HELD
+    np.testing.assert_allclose(trajectory.validation.lift_displacement, result.lift_displacement[:1], rtol=0, atol=1e-9)
+    assert trajectory.phase[0] == "pregrasp" and trajectory.phase[-1] == "hold"
+    assert {"approach", "close", "settle", "lift"} <= set(trajectory.phase)
+    assert trajectory.states.shape == (len(trajectory.phase), box_scene.nstate)
+    assert np.all(np.diff(trajectory.time) > 0)
+    total = config.approach_s + config.close_s + config.settle_s + config.lift_s + config.hold_s
+    assert abs(trajectory.time[-1] - total) < 1e-6
+    lifted = box_scene.poses(trajectory.states[-1])[0][0] - box_scene.poses(trajectory.states[0])[0][0]
+    assert abs(lifted[2] - config.lift_height) < 0.01  # the palm went up 10 cm
+    with pytest.raises(ValidationError, match="tests: lift"):
+        rollout_trajectory(box_scene, palm_pos[0], palm_rot[0], q[0], config, test="shake")
 
 
 @pytest.mark.parametrize("name", ["dora", "allegro", "leap"])
@@ -234,3 +253,48 @@ def test_render_command_draws_a_non_blank_png(sweep_dir):
     assert main(["render", "--in", str(sweep_dir), "--best", "2", "--out", str(tiled), "--backend", "matplotlib"]) == 0
     assert matplotlib.image.imread(tiled)[..., :3].std() > 0.05
     assert main(["render", "--in", str(sweep_dir), "--index", "7", "--out", str(sweep_dir / "x.png")]) == 2
+
+
+SHORT_LIFT = ValidationConfig(tests="lift", approach_s=0.1, close_s=0.1, settle_s=0.0, lift_s=0.2, hold_s=0.1, check_s=0.1)
+
+
+def test_video_of_a_validation_rollout(sweep_dir, monkeypatch):
+    """A GIF (Pillow, always installed) of several distinct frames; MP4 through imageio-ffmpeg when it is
+    installed, and in any case (no imageio-ffmpeg) the named error that says to install it."""
+    import importlib.util
+
+    from PIL import Image, ImageSequence
+
+    from gpis_jax.errors import OptionError, ResultExistsError
+    from planners import pictures
+
+    gif = sweep_dir / "grasp.gif"
+    video = pictures.render_video(sweep_dir, gif, index=0, config=SHORT_LIFT, backend="matplotlib", width=240, height=180)
+    assert video.backend == "matplotlib" and video.test == "lift" and video.outcome in OUTCOMES
+    assert gif.stat().st_size > 0
+    with Image.open(gif) as image:
+        frames = [np.asarray(frame.convert("RGB")) for frame in ImageSequence.Iterator(image)]
+    assert frames[0].shape == (180, 240, 3)
+    assert len({frame.tobytes() for frame in frames}) > 1  # it moves
+    assert video.frames == 6  # pre-grasp, then one per check (0.1 s) of 0.2 s closing and 0.3 s lift + hold
+    with pytest.raises(ResultExistsError):
+        pictures.render_video(sweep_dir, gif, index=0, config=SHORT_LIFT, backend="matplotlib")
+
+    mp4 = sweep_dir / "grasp.mp4"
+    if importlib.util.find_spec("imageio_ffmpeg") is not None:
+        pictures.render_video(sweep_dir, mp4, index=1, config=SHORT_LIFT, backend="matplotlib", width=240, height=180)
+        import imageio_ffmpeg
+
+        reader = imageio_ffmpeg.read_frames(str(mp4))
+        next(reader)  # the metadata
+        assert len({bytes(frame) for frame in reader}) > 1
+        mp4.unlink()
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "imageio_ffmpeg" else find_spec(name, *a))
+    with pytest.raises(OptionError, match="install imageio-ffmpeg"):
+        pictures.render_video(sweep_dir, mp4, index=0, config=SHORT_LIFT)
+    assert not mp4.exists()
+    with pytest.raises(OptionError, match=r"\.mp4 .*\.gif"):
+        pictures.render_video(sweep_dir, sweep_dir / "grasp.avi", index=0)
+    with pytest.raises(ValidationError, match="--index 9"):
+        pictures.render_video(sweep_dir, sweep_dir / "other.gif", index=9)

@@ -291,7 +291,9 @@ def _load_hand_cached(spec_path: str, stamps, link_point_spacing, max_points_per
         first = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, finger.joints[0])
         body_finger[list(_subtree(model, int(model.jnt_bodyid[first])))] = i
     try:
-        mjx_model = mjx.put_model(model)
+        # this process's own first device: under jax.distributed, jax.devices()[0] (MJX's default) may
+        # belong to another host, and arrays there cannot be read here
+        mjx_model = mjx.put_model(model, device=jax.local_devices()[0])
     except Exception as error:  # MJX rejects some MJCF features
         raise HandSpecError(f"hand {spec.name!r}: MJX cannot use {spec.mjcf_path}: {error}") from None
 

@@ -164,6 +164,9 @@ def run_dataset(hands, objects: list[DatasetObject], config: Config, out_dir, *,
         for hand_name, obj in pairs:
             files.check_writable(pair_dir(out, hand_name, obj.name), SWEEP_FILES, False)
     index, count = jax.process_index(), jax.process_count()
+    # meet once while every process is still starting: this sets up the collectives' context (gloo on
+    # CPU), whose set-up would time out after 30 s if first needed when one process finishes early
+    _barrier("gpis-grasp dataset: start")
     mine = [pair for i, pair in enumerate(pairs) if i % count == index]
     todo = [pair for pair in mine if not (resume and finished(pair_dir(out, pair[0], pair[1].name), config, method))]
     skipped = len(mine) - len(todo)

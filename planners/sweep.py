@@ -52,9 +52,11 @@ class Sweep(NamedTuple):
 
 
 def device_description() -> str:
-    device = jax.devices()[0]
+    """This process's first device, its kind and the number of local devices (e.g. ``gpu:NVIDIA H100 80GB HBM3
+    (x86_64, 1 device(s))``; under jax.distributed each process describes its own devices)."""
+    device = jax.local_devices()[0]
     kind = getattr(device, "device_kind", device.platform)
-    return f"{device.platform}:{kind} ({platform.processor() or platform.machine()}, {jax.device_count()} device(s))"
+    return f"{device.platform}:{kind} ({platform.processor() or platform.machine()}, {jax.local_device_count()} device(s))"
 
 
 class Prepared(NamedTuple):

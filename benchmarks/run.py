@@ -16,7 +16,9 @@ the cache). Reported per case, each from the warm process unless named cold:
   with a warm cache these are mostly cache loads);
 - ``us_per_pose_step``: planning time per loop iteration per pose, ``plan_s / (iterations * batch)``
   (for batch 1: one pose's cost per step, comparable to the paper's 62.124 us);
-- ``feasible``, ``feasible_per_s``: feasible grasps per second of the warm process's wall time.
+- ``feasible``, ``feasible_per_s``: feasible grasps per second of the warm process's wall time;
+- ``plans_per_s_planning``: poses planned per second of planning loop (``batch / plan_s``);
+- ``peak_device_mib``: the device allocator's peak in the warm process (GPU; none on CPU).
 
 Batches 4,000 and 40,000 are for GPUs (``--batches 1,400,4000,40000``).
 
@@ -57,7 +59,8 @@ if str(ROOT) not in sys.path:
 COLUMNS = (("hand", "hand"), ("object", "object"), ("batch", "batch"), ("cold_wall_s", "cold process s"),
            ("warm_wall_s", "warm-cache process s"), ("plan_s", "planning s"), ("plan_compile_s", "plan compile s (cold / warm)"),
            ("backend_compile_s", "XLA compile s, all (cold / warm)"), ("us_per_pose_step", "us / pose-step"),
-           ("feasible", "feasible"), ("feasible_per_s", "feasible / s (warm process)"))
+           ("feasible", "feasible"), ("feasible_per_s", "feasible / s (warm process)"),
+           ("plans_per_s_planning", "plans / s (planning only)"), ("peak_device_mib", "peak device MiB"))
 RACE_DTYPES = ("float32", "float64")
 
 
@@ -83,7 +86,14 @@ def child(argv) -> None:
     from planners.cli import main
 
     code = main(argv[1:])
-    Path(argv[0]).write_text(json.dumps({"rc": code, "compiles": len(events), "backend_compile_s": sum(events)}))
+    stats = None
+    try:
+        stats = jax.local_devices()[0].memory_stats()
+    except Exception:  # noqa: BLE001 - CPU devices do not report
+        stats = None
+    peak = None if not stats else stats.get("peak_bytes_in_use")
+    Path(argv[0]).write_text(json.dumps({"rc": code, "compiles": len(events), "backend_compile_s": sum(events),
+                                         "peak_device_bytes": peak}))
 
 
 def measured_process(sweep_args, cache_dir: str, work: Path, label: str) -> dict:
@@ -120,6 +130,8 @@ def run_case(hand: str, obj: str, batch: int, max_steps, work: Path) -> dict:
         "feasible": warm["results"]["feasible"], "converged": warm["results"]["converged"],
         "feasible_per_s": warm["results"]["feasible"] / warm["wall_s"],
         "reasons": warm["results"]["reasons"],
+        "peak_device_mib": None if warm.get("peak_device_bytes") is None else warm["peak_device_bytes"] / 2**20,
+        "plans_per_s_planning": batch / max(timing["wall_s_plan_without_compile"], 1e-9),
     }
 
 
@@ -211,7 +223,7 @@ def markdown(rows, device: str) -> str:
         if key in ("plan_compile_s", "backend_compile_s"):
             return f"{row[key + '_cold']:.1f} / {row[key + '_warm']:.1f}"
         value = row[key]
-        return f"{value:.1f}" if isinstance(value, float) else str(value)
+        return "-" if value is None else f"{value:.1f}" if isinstance(value, float) else str(value)
 
     lines = [f"Device: {device}", "", "| " + " | ".join(title for _, title in COLUMNS) + " |",
              "|" + " --- |" * len(COLUMNS)]

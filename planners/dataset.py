@@ -19,7 +19,8 @@ Files (``OUT``):
   objects with their error; the config;
 - ``OUT/summary.md``: the same as markdown tables; ``OUT/grasps.csv``: one row per planned pose of
   every pair (palm pose as position + quaternion wxyz, joints, contacts, level flags, quality), for
-  learning pipelines; ``OUT/runs/process-<i>.json``: what each process planned and how long it took.
+  learning pipelines; ``OUT/runs/process-<i>.json``: what each process planned and how long it took,
+  one record per run (a resumed run adds its own).
 
 Several hosts: under ``jax.distributed`` (:func:`initialize_distributed`; the coordinator, process
 count and id from flags, or JAX's own detection of SLURM/Open MPI/... environments) every process
@@ -180,7 +181,9 @@ def run_dataset(hands, objects: list[DatasetObject], config: Config, out_dir, *,
         if wanted:
             record["hands"][hand_name] = _plan_hand(hand, wanted, config, out, method=method, mesh=mesh, chunk=chunk,
                                                     scale=scale, dtype=dtype, progress=progress, record=record, log=log)
-    files.write_all(out / "runs", {f"process-{index}.json": files.json_bytes(record)})
+    record_path = out / "runs" / f"process-{index}.json"  # every run of this process on OUT, oldest first
+    earlier = json.loads(record_path.read_text())["runs"] if record_path.exists() else []
+    files.write_all(out / "runs", {record_path.name: files.json_bytes({"runs": earlier + [record]})})
     _barrier("gpis-grasp dataset: pairs written")
     if index != 0:
         return record
@@ -299,15 +302,17 @@ def dataset_summary(out_dir, hand_names, objects: list[DatasetObject], *, method
                 "converged_rate": entry["counts"]["converged"] / entry["poses"] if entry["poses"] else None,
                 "feasible_rate_mean_over_pairs": float(np.mean(entry["feasible_rates"])) if entry["feasible_rates"] else None}
 
-    records = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("process-*.json"))]
+    runs = [json.loads(p.read_text())["runs"] for p in sorted((out / "runs").glob("process-*.json"))]
+    records = [run[-1] for run in runs]  # each process's latest run
     failed = [item for record in records for item in record.get("failed", [])]
     throughput = {}
-    for record in records:
-        for hand_name, timing in record.get("hands", {}).items():
-            if timing.get("objects"):
-                throughput[f"{hand_name}@process-{record['process']}"] = {
-                    key: timing.get(key) for key in ("objects", "rows", "devices", "wall_s", "run_s", "compile_s",
-                                                     "poses_per_s_per_device", "chunk", "batches")}
+    for process_runs in runs:
+        for number, record in enumerate(process_runs):
+            for hand_name, timing in record.get("hands", {}).items():
+                if timing.get("objects"):
+                    throughput[f"{hand_name}@process-{record['process']}/run-{number}"] = {
+                        key: timing.get(key) for key in ("objects", "rows", "devices", "wall_s", "run_s", "compile_s",
+                                                         "poses_per_s_per_device", "chunk", "batches")}
     return {
         "method": method,
         "hands": list(hand_names),
@@ -346,7 +351,7 @@ def summary_markdown(summary: dict) -> str:
         lines.append(f"| all | {entry['pairs']} | {entry['poses']} | {_percent(entry['feasible_rate'])} | "
                      f"{_percent(entry['feasible_rate_mean_over_pairs'])} | {_percent(entry['converged_rate'])} |")
     if summary["throughput"]:
-        lines += ["", "| hand @ process | objects | poses | devices | planning s | compile s | poses/s per device |",
+        lines += ["", "| hand @ process / run | objects | poses | devices | planning s | compile s | poses/s per device |",
                   "|---|---|---|---|---|---|---|"]
         for key, t in summary["throughput"].items():
             lines.append(f"| {key} | {t['objects']} | {t['rows']} | {t['devices']} | {t['run_s']:.2f} | "

@@ -54,7 +54,7 @@ SCRIPT = textwrap.dedent("""
     first = out / "r" / "dora" / "sphere" / "results.json"
     stamp = first.stat().st_mtime_ns
     summary = dataset.run_dataset(["dora"], objects, config, out / "r", devices=2, resume=True, **quiet)
-    record = json.loads((out / "r" / "runs" / "process-0.json").read_text())
+    record = json.loads((out / "r" / "runs" / "process-0.json").read_text())["runs"][-1]
     json.dump({"interrupted_writes": [str(c) for c in calls], "first_untouched": first.stat().st_mtime_ns == stamp,
                "resumed": record["planned"], "skipped": record["resumed_skipped"],
                "pairs": [p["object"] for p in summary["pairs"]]}, open(out / "resume.json", "w"))
@@ -96,10 +96,10 @@ def _assert_same_plans(one: dict, other: dict, where: str) -> None:
 def test_sharded_sweep_equals_the_single_device_sweep_pose_for_pose(sharded):
     for name in ("sphere", "ball"):
         _assert_same_plans(_arrays(sharded / "d1" / "dora" / name), _arrays(sharded / "d4" / "dora" / name), name)
-    document = json.loads((sharded / "d4" / "runs" / "process-0.json").read_text())
+    document = json.loads((sharded / "d4" / "runs" / "process-0.json").read_text())["runs"][-1]
     assert document["devices"] == 4 and document["hands"]["dora"]["devices"] == 4
     assert document["hands"]["dora"]["poses_per_s_per_device"] > 0
-    assert json.loads((sharded / "d1" / "runs" / "process-0.json").read_text())["devices"] == 1
+    assert json.loads((sharded / "d1" / "runs" / "process-0.json").read_text())["runs"][-1]["devices"] == 1
 
 
 def test_each_object_planned_on_its_own_model(sharded):
@@ -140,7 +140,8 @@ def test_resume_replans_only_the_unfinished_object(sharded):
     assert len(state["interrupted_writes"]) == 2  # the first object was written, the job died on the second
     assert state["first_untouched"] and state["skipped"] == 1
     assert [p["object"] for p in state["resumed"]] == ["ball"] and state["pairs"] == ["sphere", "ball"]
-    assert json.loads((sharded / "r" / "runs" / "process-0.json").read_text())["devices"] == 2  # --devices 2
+    runs = json.loads((sharded / "r" / "runs" / "process-0.json").read_text())["runs"]
+    assert len(runs) == 1 and runs[-1]["devices"] == 2  # the resumed run on --devices 2 (the killed one left none)
     for name in ("sphere", "ball"):  # interrupted on 2 devices, resumed alone: the same plans
         _assert_same_plans(_arrays(sharded / "d1" / "dora" / name), _arrays(sharded / "r" / "dora" / name), name)
 
@@ -161,7 +162,7 @@ def test_two_processes_with_jax_distributed_plan_and_merge(tmp_path):
     for worker, (stdout, stderr) in zip(workers, outputs):
         assert worker.returncode == 0, stderr[-3000:]
     assert "process 1: planned 1 pairs" in outputs[1][0] and "2 (hand, object) pairs" in outputs[0][0]
-    records = [json.loads((tmp_path / "out" / "runs" / f"process-{i}.json").read_text()) for i in range(2)]
+    records = [json.loads((tmp_path / "out" / "runs" / f"process-{i}.json").read_text())["runs"][-1] for i in range(2)]
     assert [[p["object"] for p in r["planned"]] for r in records] == [["sphere"], ["ball"]]
     assert all(r["processes"] == 2 for r in records)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())

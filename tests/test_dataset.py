@@ -47,13 +47,13 @@ SCRIPT = textwrap.dedent("""
         return write_sweep(*args, **kwargs)
     dataset.write_sweep = dies_on_second
     try:
-        dataset.run_dataset(["dora"], objects, config, out / "r", devices=2, **quiet)
+        dataset.run_dataset(["dora"], objects, config, out / "r", devices=4, **quiet)
     except KeyboardInterrupt:
         pass
     dataset.write_sweep = write_sweep
     first = out / "r" / "dora" / "sphere" / "results.json"
     stamp = first.stat().st_mtime_ns
-    summary = dataset.run_dataset(["dora"], objects, config, out / "r", devices=2, resume=True, **quiet)
+    summary = dataset.run_dataset(["dora"], objects, config, out / "r", devices=4, resume=True, **quiet)
     record = json.loads((out / "r" / "runs" / "process-0.json").read_text())["runs"][-1]
     json.dump({"interrupted_writes": [str(c) for c in calls], "first_untouched": first.stat().st_mtime_ns == stamp,
                "resumed": record["planned"], "skipped": record["resumed_skipped"],
@@ -141,8 +141,8 @@ def test_resume_replans_only_the_unfinished_object(sharded):
     assert state["first_untouched"] and state["skipped"] == 1
     assert [p["object"] for p in state["resumed"]] == ["ball"] and state["pairs"] == ["sphere", "ball"]
     runs = json.loads((sharded / "r" / "runs" / "process-0.json").read_text())["runs"]
-    assert len(runs) == 1 and runs[-1]["devices"] == 2  # the resumed run on --devices 2 (the killed one left none)
-    for name in ("sphere", "ball"):  # interrupted on 2 devices, resumed alone: the same plans
+    assert len(runs) == 1  # the resumed run's record (the killed one left none)
+    for name in ("sphere", "ball"):  # the interrupted run's object, and the one resumed alone: the same plans
         _assert_same_plans(_arrays(sharded / "d1" / "dora" / name), _arrays(sharded / "r" / "dora" / name), name)
 
 
@@ -151,10 +151,10 @@ def test_two_processes_with_jax_distributed_plan_and_merge(tmp_path):
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    env = dict(os.environ, JAX_PLATFORMS="cpu", GPIS_GRASP_NO_CACHE="1", PYTHONPATH=str(ROOT))
-    env.pop("XLA_FLAGS", None)
+    env = dict(os.environ, JAX_PLATFORMS="cpu", GPIS_GRASP_NO_CACHE="1", PYTHONPATH=str(ROOT),
+               XLA_FLAGS="--xla_force_host_platform_device_count=2")  # each process shards over its own 2
     command = [sys.executable, "-m", "planners.cli", "sweep", "--hand", "dora", "--object", "sphere",
-               "--object", str(tmp_path / "ball.obj"), "--poses", "4", "--max-steps", "30", "--quiet",
+               "--object", str(tmp_path / "ball.obj"), "--poses", "4", "--max-steps", "30", "--quiet", "--devices", "2",
                "--out", str(tmp_path / "out"), "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2"]
     workers = [subprocess.Popen(command + ["--process-id", str(i)], env=env, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True) for i in range(2)]
@@ -164,7 +164,7 @@ def test_two_processes_with_jax_distributed_plan_and_merge(tmp_path):
     assert "process 1: planned 1 pairs" in outputs[1][0] and "2 (hand, object) pairs" in outputs[0][0]
     records = [json.loads((tmp_path / "out" / "runs" / f"process-{i}.json").read_text())["runs"][-1] for i in range(2)]
     assert [[p["object"] for p in r["planned"]] for r in records] == [["sphere"], ["ball"]]
-    assert all(r["processes"] == 2 for r in records)
+    assert all(r["processes"] == 2 and r["devices"] == 2 for r in records)  # --devices 2
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert [p["object"] for p in summary["pairs"]] == ["sphere", "ball"] and summary["processes"] == 2
 

@@ -346,11 +346,37 @@ def compiled_advance(states: PlannerState, problem: Problem, config: PlannerConf
     if compiled is not None:
         return compiled, 0.0
     started = time.perf_counter()
-    compiled = _advance.lower(states, problem, config, int(num_steps), object_index).compile()
+    if mesh is None:
+        compiled = _advance.lower(states, problem, config, int(num_steps), object_index).compile()
+    else:
+        compiled = _sharded_advance(mesh, int(num_steps), object_index is not None).lower(
+            states, problem, config, object_index).compile()
     if len(_COMPILED) >= _COMPILED_MAX:
         _COMPILED.pop(next(iter(_COMPILED)))
     _COMPILED[key] = compiled
     return compiled, time.perf_counter() - started
+
+
+def _sharded_advance(mesh, num_steps: int, indexed: bool):
+    """:func:`advance` on every device of ``mesh`` at once, each on its own rows (``jax.shard_map``): an
+    independent loop per device, with its own termination and no communication between devices (a
+    global loop would all-reduce the done flags every iteration; with more forced CPU devices than
+    cores that rendezvous was seen to hang). Returns ``(states, iterations per device (devices,))``."""
+    from jax.sharding import PartitionSpec
+
+    rows, same = PartitionSpec(mesh.axis_names[0]), PartitionSpec()
+
+    if indexed:
+        def local(states, problem, config, object_index):
+            states, ran = advance(states, problem, config, num_steps, object_index)
+            return states, ran[None]
+        in_specs = (rows, same, same, rows)
+    else:
+        def local(states, problem, config, object_index):
+            states, ran = advance(states, problem, config, num_steps)
+            return states, ran[None]
+        in_specs = (rows, same, same, same)
+    return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=in_specs, out_specs=(rows, rows), check_vma=False))
 
 
 def compiled_bytes(compiled) -> int | None:
@@ -499,7 +525,7 @@ def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, pr
     while iterations < config.max_steps:
         run_started = time.perf_counter()
         states, ran = compiled(states, problem, config, index)
-        ran = int(ran)
+        ran = int(np.max(np.asarray(ran)))  # per device when sharded: the longest-running device
         iterations += ran
         pose_steps += ran * len(slots)
         done = np.asarray(states.done)

@@ -153,16 +153,26 @@ class QualityConfig:
 
 @dataclasses.dataclass(frozen=True)
 class BaselineConfig:
-    """The joint-space-searching baseline (Sec. IV-C)."""
+    """The joint-space-searching baseline (Sec. IV-C; the two modes are in ``planners/baseline.py``)."""
 
-    num_directions: int = 64  # joint-space closing directions tried per pose
+    approach: str = "search"  # "fixed": the palm stays at the grid pose, fingertip-only contacts (the paper's words; the previous baseline exactly); "search": the palm approaches to contact, the fingers open then close, links checked
+    num_directions: int = 128  # joint-space closing directions tried per pose (per depth in "search")
     closing_steps: int = 60  # samples along each closing direction
-    bisection_steps: int = 20  # bisection refinements of each finger's first surface crossing
+    bisection_steps: int = 20  # bisection refinements of each finger's first surface crossing (and of the palm's contact)
     seed: int = 0  # seed of the random closing directions
+    approach_steps: int = 6  # "search": palm depths tried, evenly from the grid pose to the palm's contact (1: the grid pose only)
+    approach_depth: float = 1.0  # "search": farthest palm advance, a share of the fingertip standoff d_tip of the grid's reach rule (1: the palm origin at the plane bounding the object)
+    balance_weight: float = 0.5  # "search": fingers after the first choose by (1 - w) normal error (rad) + w |sum of unit inward normals| (0: the normal error alone, as "fixed")
+    penetration_tol: float = 0.002  # "search": a link point deeper than this in the GPIS rejects a contact, and a palm point stops the approach (m)
 
     def validate(self, section: str = "baseline") -> None:
+        require(self.approach in ("fixed", "search"), section, f"approach must be 'fixed' or 'search', got {self.approach!r}")
         require(self.num_directions >= 1 and self.closing_steps >= 2 and self.bisection_steps >= 0, section,
                 "num_directions >= 1, closing_steps >= 2, bisection_steps >= 0")
+        require(self.approach_steps >= 1, section, f"approach_steps must be >= 1 (1: the grid pose only), got {self.approach_steps}")
+        require(0 <= self.balance_weight <= 1, section, f"balance_weight must be in [0, 1], got {self.balance_weight}")
+        for name in ("approach_depth", "penetration_tol"):
+            require(getattr(self, name) >= 0, section, f"{name} must be >= 0, got {getattr(self, name)}")
 
 
 @dataclasses.dataclass(frozen=True)

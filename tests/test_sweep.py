@@ -73,14 +73,16 @@ def first_on_a_closing_path(q_finger, q_star, span, lower, upper, directions):
 
 
 def test_baseline_contacts_are_first_surface_crossings_of_its_closing_paths():
-    """Every contact the baseline reports is the fingertip (FK of the returned q, palm unmoved) at
-    the first surface crossing of one of its closing paths, with the normal error it reports; a
-    finger without one reports 180 deg; converged means all fingers within ``normal_tol_deg``.
+    """Every contact the fixed-palm baseline (``[baseline] approach = "fixed"``, the paper's)
+    reports is the fingertip (FK of the returned q, palm unmoved) at the first surface crossing of
+    one of its closing paths, with the normal error it reports; a finger without one reports 180 deg;
+    converged means all fingers within ``normal_tol_deg``. (The approach search: tests/test_baseline.py.)
 
-    (On this grid the baseline grasps nothing, even at 60 deg: the two opposing fingers cannot reach
+    (On this grid the fixed palm grasps nothing, even at 60 deg: the two opposing fingers cannot reach
     the 4 cm sphere from the initial palm poses. The per-finger contacts are what it computes.)"""
     config = Config(grid=GridConfig(num_azimuth=4, num_polar=4, up="polar"))  # the paper's grid
-    config = config.replace(baseline=dataclasses.replace(config.baseline, num_directions=64, closing_steps=20))
+    config = config.replace(baseline=dataclasses.replace(config.baseline, approach="fixed", num_directions=64,
+                                                         closing_steps=20))
     sweep = run_sweep("dora", "sphere", config, method="baseline", progress=False)
     assert sweep.summary["method"] == "baseline"
     assert_finite(sweep)

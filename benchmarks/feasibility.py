@@ -4,7 +4,10 @@
 
 Prints a markdown table (converged / +collision-free / +self-collision-free / +force closure /
 feasible, median penetration, mean epsilon of feasible grasps, planning time) and writes the rows.
-The joint-space baseline runs on the 3-finger hand, judged by the same grasp-level definition.
+The joint-space baseline (``planners/baseline.py``) runs on every hand, judged by the same
+grasp-level definition: ``baseline`` with the default config (``approach = "search"``: the palm
+approaches to contact), ``baseline_fixed`` with ``configs/paper.toml`` (the palm fixed at the grid
+pose, as the paper describes it).
 """
 
 from __future__ import annotations
@@ -28,7 +31,8 @@ def main(argv=None):
     parser.add_argument("--poses", type=int, default=400)
     parser.add_argument("--hands", nargs="+", default=["dora", "allegro", "leap"])
     parser.add_argument("--objects", nargs="+", default=["teacan", "mustard_bottle", "banana"])
-    parser.add_argument("--methods", nargs="+", default=["improved", "paper", "baseline"])
+    parser.add_argument("--methods", nargs="+", default=["improved", "paper", "baseline", "baseline_fixed"],
+                        choices=["improved", "paper", "baseline", "baseline_fixed"])
     parser.add_argument("--out", required=True)
     parser.add_argument("--sweep-dir", help="also write every sweep (results.json, grasps.npz, ...) under DIR/<method>_<hand>_<object>, "
                         "e.g. for python -m benchmarks.validation")
@@ -40,11 +44,11 @@ def main(argv=None):
           "| median penetration converged / feasible (mm) | mean epsilon feasible | planning s (+compile) |", flush=True)
     print("|---" * 11 + "|", flush=True)
     for method in args.methods:
-        for hand in (["dora"] if method == "baseline" else args.hands):
+        for hand in args.hands:
             for obj in args.objects:
                 started = time.perf_counter()
-                config = configs["improved" if method == "baseline" else method]
-                sweep = run_sweep(hand, obj, config, method="baseline" if method == "baseline" else "attractor",
+                config = configs[{"baseline": "improved", "baseline_fixed": "paper"}.get(method, method)]
+                sweep = run_sweep(hand, obj, config, method="baseline" if method.startswith("baseline") else "attractor",
                                   progress=False)
                 s = sweep.summary
                 if args.sweep_dir:

@@ -8,16 +8,17 @@ variant of its file (``clean``; ``slivers``: 24 zero-volume sliver pairs added; 
 slivers mesh moved 0.65 m off the origin; ``millimetre``: the slivers mesh written in mm and loaded
 with ``scale=0.001``), written as ``<shape>/<variant>/nontextured.stl`` the way dataset layouts name
 files, it loads the file as ``gpis-grasp`` does, fits the GPIS at each ``--samples`` count and
-each ``--normal-weights`` value (``[gpis] sample_normal_weight``: 0, the default, is plain
-farthest-point sampling; 0.1 samples both sides of thin walls) and measures it at 2,000 held-out surface samples (``gpis_jax.fidelity.fidelity_guard``, the same as
+each ``--normal-weights`` value (``[gpis] sample_normal_weight``: 0 is plain farthest-point
+sampling; 0.1, the default, samples both sides of thin walls) and measures it at 2,000 held-out surface samples (``gpis_jax.fidelity.fidelity_guard``, the same as
 ``gpis-grasp gpis`` and every sweep). Rows: shape, variant, samples, the object name, the loader
 path (``closed`` / ``open`` / ``visibility``) and what cleaning removed, mean and max normal error
 (deg) and distance (mm), whether the fidelity guard passed. The built-in convex shapes (sphere, box,
 teacan), exported and reloaded the same way, give the convex reference at the default 60 samples.
 
-``--sweep-poses N`` (a perfect square, 0 to skip) adds a dora sweep of N poses on the mug, clean and
-with slivers (``planners.sweep.run_sweep``; ``--sweep-samples`` GPIS points, default 150, sampled with
-``--sweep-normal-weight``, default 0.1), with each variant's rate at every level.
+``--sweep-poses N`` (a perfect square, 0 to skip) adds sweeps of N poses on every shape, clean and
+with slivers, for each of ``--sweep-hands`` (default dora) (``planners.sweep.run_sweep``;
+``--sweep-samples`` GPIS points, default 150, sampled with ``--sweep-normal-weight``, default 0.1),
+with each variant's rate at every level.
 
 Writes ``benchmarks/results/meshes-<device>-<date>.json`` unless ``--out`` is given.
 """
@@ -89,7 +90,8 @@ def measure(path: Path, scale, samples: int, normal_weight: float = 0.0) -> dict
             "fit_s": fit_s, "warnings": [str(w.message) for w in caught]}
 
 
-def sweep_rows(paths: dict, poses: int, samples: int, normal_weight: float) -> list[dict]:
+def sweep_rows(shape: str, paths: dict, hands: list, poses: int, samples: int, normal_weight: float) -> list[dict]:
+    """One sweep per hand and per variant (clean, slivers) of ``shape``: the rate of every level."""
     import dataclasses
 
     from planners.config import Config, apply_overrides
@@ -98,19 +100,22 @@ def sweep_rows(paths: dict, poses: int, samples: int, normal_weight: float) -> l
     config = apply_overrides(Config(), poses=poses, samples=samples)
     config = config.replace(gpis=dataclasses.replace(config.gpis, sample_normal_weight=normal_weight))
     rows = []
-    for variant in ("clean", "slivers"):
-        path, scale = paths[variant]
-        started = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            summary = run_sweep("dora", str(path), config, scale=scale, progress=False).summary
-        rows.append({"hand": "dora", "object": "mug", "variant": variant, "poses": poses, "samples": samples,
-                     "normal_weight": normal_weight, "gpis_normal_error_deg_mean": summary["gpis_fidelity"]["normal_error_deg_mean"],
-                     **{key: summary[key] for key in ("converged_rate", "collision_free_rate", "self_collision_free_rate",
-                                                      "force_closure_rate", "feasible_rate")},
-                     "wall_s": time.perf_counter() - started})
-        print(f"sweep dora x mug ({variant}, {poses} poses, {samples} samples): feasible {summary['feasible_rate']:.4f} "
-              f"converged {summary['converged_rate']:.4f} ({rows[-1]['wall_s']:.0f} s)", flush=True)
+    for hand in hands:
+        for variant in ("clean", "slivers"):
+            path, scale = paths[variant]
+            started = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                summary = run_sweep(hand, str(path), config, scale=scale, progress=False).summary
+            rows.append({"hand": hand, "object": shape, "variant": variant, "poses": poses, "samples": samples,
+                         "normal_weight": normal_weight,
+                         "gpis_normal_error_deg_mean": summary["gpis_fidelity"]["normal_error_deg_mean"],
+                         **{key: summary[key] for key in ("converged_rate", "collision_free_rate", "self_collision_free_rate",
+                                                          "force_closure_rate", "feasible_rate")},
+                         "wall_s": time.perf_counter() - started})
+            print(f"sweep {hand} x {shape} ({variant}, {poses} poses, {samples} samples): feasible "
+                  f"{summary['feasible_rate']:.4f} converged {summary['converged_rate']:.4f} ({rows[-1]['wall_s']:.0f} s)",
+                  flush=True)
     return rows
 
 
@@ -120,7 +125,8 @@ def main(argv=None):
     parser.add_argument("--normal-weights", default="0,0.1", help="comma-separated [gpis] sample_normal_weight values")
     parser.add_argument("--shapes", default="bowl,mug", help=f"comma-separated: {', '.join(procedural.PROCEDURAL_SHAPES)}")
     parser.add_argument("--convex", default=",".join(CONVEX), help="built-in convex references (empty: none)")
-    parser.add_argument("--sweep-poses", type=int, default=0, help="dora sweep of this many poses on the mug (0: none)")
+    parser.add_argument("--sweep-poses", type=int, default=0, help="sweeps of this many poses on every shape (0: none)")
+    parser.add_argument("--sweep-hands", default="dora", help="comma-separated hands of those sweeps")
     parser.add_argument("--sweep-samples", type=int, default=150, help="GPIS samples of those sweeps")
     parser.add_argument("--sweep-normal-weight", type=float, default=0.1, help="[gpis] sample_normal_weight of those sweeps")
     parser.add_argument("--out", default=None)
@@ -130,14 +136,14 @@ def main(argv=None):
     rows, sweeps = [], []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        mug_paths = None
+        shape_paths = {}
         for name in parse_list(args.shapes):
             built = time.perf_counter()
             shape = procedural.procedural_shape(name)
             print(f"{name}: {len(shape.mesh.faces)} faces, wall {1e3 * shape.thickness:.1f} mm, built in "
                   f"{time.perf_counter() - built:.1f} s", flush=True)
             paths = write_variants(shape, folder)
-            mug_paths = paths if name == "mug" else mug_paths
+            shape_paths[name] = paths
             for variant, (path, scale) in paths.items():
                 for weight in weights:
                     for samples in counts:
@@ -152,14 +158,16 @@ def main(argv=None):
                 rows.append({"shape": name, "variant": "clean", "samples": 60, "normal_weight": weight,
                              **measure(path, None, 60, weight)})
                 print_row(rows[-1], COLUMNS)
-        if args.sweep_poses and mug_paths is not None:
-            sweeps = sweep_rows(mug_paths, args.sweep_poses, args.sweep_samples, args.sweep_normal_weight)
+        if args.sweep_poses:
+            for name, paths in shape_paths.items():
+                sweeps += sweep_rows(name, paths, parse_list(args.sweep_hands), args.sweep_poses, args.sweep_samples,
+                                     args.sweep_normal_weight)
     device = jax.default_backend()
     out = args.out or f"benchmarks/results/meshes-{device}-{datetime.date.today().isoformat()}.json"
     settings = {"samples": counts, "normal_weights": weights, "shapes": parse_list(args.shapes), "variants": list(VARIANTS),
                 "convex": parse_list(args.convex), "held_out_points": gp.GPISConfig().fidelity_points,
                 "sliver_pairs": 24, "sweep_poses": args.sweep_poses, "sweep_samples": args.sweep_samples,
-                "sweep_normal_weight": args.sweep_normal_weight}
+                "sweep_normal_weight": args.sweep_normal_weight, "sweep_hands": parse_list(args.sweep_hands)}
     write_results(out, "procedural scan-like meshes: loader path and GPIS fidelity", settings, rows, sweeps=sweeps)
 
 

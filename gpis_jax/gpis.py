@@ -14,13 +14,20 @@ pairwise distance of *all* training inputs, the extra samples included (Appendix
 inputs X").
 
 Where the interior sample goes (``[gpis] interior``). The paper puts it at the cloud centre
-(``"centre"``, Eq. 11). For a non-convex object the centre can lie *outside* the object (a curved
-banana: its centre is in the concave bay), and the GP then grows a spurious blob of surface around
-it. The default ``"deepest"`` keeps the paper's rule whenever the centre is inside (judged from the
-samples: the centre is behind the tangent plane of its nearest samples) and otherwise moves the
-interior sample to the candidate ``p_i - t n_i`` (t from 2% to 30% of p_max) that is inside and
-farthest from every surface sample: a point near the medial axis. The normalisation (Eq. 9) still
-uses the centre.
+with ``y = -1`` (``"centre"``, Eq. 11). For a non-convex object the centre can lie *outside* the
+object (a curved banana: its centre is in the concave bay; a bowl: in its cavity), and the GP then
+grows a spurious blob of surface around it. The default ``"deepest"`` keeps the centre whenever it is
+inside and otherwise moves the interior sample to the candidate ``p_i - t n_i`` (t from 0.2% to 30%
+of p_max, geometrically spaced, so a 4 mm wall gets candidates too) that is inside and deepest: a
+point near the medial axis. "Inside" and "deep" come from the mesh's exact signed distance when the
+object has a mesh (:func:`fit`'s ``signed_distance``, :class:`~gpis_jax.mesh_distance.MeshDistance`;
+the samples alone misjudge thin walls: behind the tangent planes of the nearest samples can be the
+cavity of a bowl), else from the samples (behind the tangent planes of the 3 nearest samples, the
+distance to the nearest one). Its target is then ``l = -depth / p_max`` (the normalised distance to
+the surface), not -1: the surface samples already ask for ``|dl/dx| = 1``, and a -1 two millimetres
+inside a wall contradicts them (measured at held-out samples, 150 points, ``sample_normal_weight``
+0.1: mean normal error of a thin bowl 11.9 -> 6.9 deg, of the banana at the default 60 points 3.5 ->
+0.7 deg). The normalisation (Eq. 9) still uses the centre.
 
 The Gram matrix. With the gradient blocks, the paper's kernel gives a symmetric but indefinite
 ``K + sigma^2 I`` (Cholesky fails), so the fit uses an LU factorisation (partial pivoting, float64 on
@@ -67,9 +74,9 @@ class GPISConfig:
     rbf_amplitude: float = 1.0  # RBF prior variance of l
     duplicate_tol: float = 1e-4  # points closer than this fraction of p_max are merged
     min_points: int = 10  # fewer surface points than this is an error
-    interior: str = "deepest"  # interior sample (Eq. 11): "centre" (the paper) or "deepest" (centre if inside, else a medial point)
+    interior: str = "deepest"  # interior sample (Eq. 11): "centre" (the paper: the centre, l = -1) or "deepest" (the centre if inside, else a medial point; l = -depth/p_max)
     sample_seed: int = 0  # seed of the surface sampling
-    sample_normal_weight: float = 0.0  # farthest-point sampling distance^2 = |dp|^2 + (w p_max)^2 |dn|^2: w > 0 (e.g. 0.1) samples both sides of thin walls; 0: plain distance
+    sample_normal_weight: float = 0.1  # farthest-point sampling distance^2 = |dp|^2 + (w p_max)^2 |dn|^2: w > 0 samples both sides of thin walls and more of sharp edges; 0: plain distance (the paper's even spread)
     mesh_components: str = "all"  # mesh cleaning keeps "all" non-debris connected pieces or only the "largest"
     fidelity_points: int = 2000  # held-out surface samples of the fidelity check (the gpis command and every sweep)
     fidelity_normal_deg: float = 15.0  # fidelity guard: warn when the mean normal error at held-out samples exceeds this (deg)
@@ -171,22 +178,49 @@ def _is_inside(candidates, points, normals, neighbours=3):
     return behind.all(axis=1)
 
 
-def interior_point(points, normals, centre, p_max, rule: str = "deepest"):
-    """The interior training sample (Eq. 11), world metres; see the module docstring for ``rule``."""
-    if rule == "centre" or _is_inside(centre[None], points, normals)[0]:
-        return centre
-    depths = np.linspace(0.02, 0.3, 15) * p_max
+def _sample_signed_distance(points, normals):
+    """A signed distance (m, negative inside) judged from the samples alone: minus the distance to
+    the nearest sample where behind the tangent planes of the 3 nearest, else plus it."""
+    tree = scipy.spatial.cKDTree(points)
+
+    def signed_distance(candidates):
+        distance, _ = tree.query(candidates)
+        return np.where(_is_inside(candidates, points, normals), -distance, distance)
+
+    return signed_distance
+
+
+def interior_point(points, normals, centre, p_max, rule: str = "deepest", signed_distance=None):
+    """The interior training sample (Eq. 11) and its target ``l``; see the module docstring.
+
+    Args:
+      points, normals: (m, 3) surface samples (m) and outward unit normals.
+      centre: (3,) the cloud centre (m); p_max: the normalisation scale (m).
+      rule: ``"centre"`` (the paper: the centre, target -1) or ``"deepest"``.
+      signed_distance: ``f(points (k, 3)) -> (k,)`` metres, negative inside (the mesh's exact one);
+        None: judged from the samples.
+
+    Returns:
+      ``(interior (3,) m, target l)``: -1 for ``"centre"``, ``-depth / p_max`` for ``"deepest"``.
+    """
+    if rule == "centre":
+        return centre, -1.0
+    if signed_distance is None:
+        signed_distance = _sample_signed_distance(points, normals)
+    centre_depth = -float(np.asarray(signed_distance(centre[None]))[0])
+    if centre_depth > 0:
+        return centre, -centre_depth / p_max
+    depths = np.geomspace(0.002, 0.3, 30) * p_max
     candidates = (points[:, None, :] - depths[None, :, None] * normals[:, None, :]).reshape(-1, 3)
-    inside = _is_inside(candidates, points, normals)
-    if not inside.any():
-        return centre
-    candidates = candidates[inside]
-    clearance, _ = scipy.spatial.cKDTree(points).query(candidates)
-    return candidates[np.argmax(clearance)]
+    depth = -np.asarray(signed_distance(candidates), dtype=np.float64)
+    if not (depth > 0).any():  # nothing found inside (an open sheet): the centre, a small depth
+        return centre, -float(np.min(scipy.spatial.cKDTree(points).query(centre[None])[0])) / p_max
+    best = int(np.argmax(depth))
+    return candidates[best], -float(depth[best]) / p_max
 
 
-def training_set(samples: SurfaceSamples, interior_rule: str = "deepest"):
-    """Normalise (Eq. 9) and add the interior (Eq. 11) and exterior (Eq. 12) samples.
+def training_set(samples: SurfaceSamples, interior_rule: str = "deepest", signed_distance=None):
+    """Normalise (Eq. 9) and add the interior (Eq. 11, :func:`interior_point`) and exterior (Eq. 12) samples.
 
     Returns ``(x (N,3), y (N,4), centre (3,), p_max, interior (3,))``, float64 numpy.
     """
@@ -194,13 +228,13 @@ def training_set(samples: SurfaceSamples, interior_rule: str = "deepest"):
     normals = np.asarray(samples.normals, dtype=np.float64)
     centre = points.mean(axis=0)
     p_max = float(scipy.spatial.distance.pdist(points).max())
-    interior = interior_point(points, normals, centre, p_max, interior_rule)
+    interior, interior_value = interior_point(points, normals, centre, p_max, interior_rule, signed_distance)
     x_surface = (points - centre) / p_max
     y_surface = np.concatenate([np.zeros((len(points), 1)), normals], axis=1)
     outside = exterior_directions()
     x = np.concatenate([x_surface, ((interior - centre) / p_max)[None], outside])
     y = np.concatenate(
-        [y_surface, np.array([[-1.0, 0.0, 0.0, 0.0]]), np.concatenate([np.ones((len(outside), 1)), outside], 1)]
+        [y_surface, np.array([[interior_value, 0.0, 0.0, 0.0]]), np.concatenate([np.ones((len(outside), 1)), outside], 1)]
     )
     return x, y, centre, p_max, interior
 
@@ -212,17 +246,20 @@ def make_kernel(config: GPISConfig, x: np.ndarray):
     return ThinPlate(psi=np.float64(scipy.spatial.distance.pdist(x).max()))
 
 
-def fit(points, normals, config: GPISConfig = GPISConfig(), where: str = "point cloud"):
+def fit(points, normals, config: GPISConfig = GPISConfig(), where: str = "point cloud", signed_distance=None):
     """Fit a GPIS to surface samples (metres, outward normals): returns ``(GPIS, FitReport)``.
 
     Validates the input on the host first (shapes, NaN/inf, zero normals, duplicates, too few
     points: :class:`~gpis_jax.errors.PointCloudError`), then factors ``K + sigma^2 I`` once with LU in
     float64. The returned model holds float64 arrays; call ``.astype(jnp.float32)`` for speed.
+    ``signed_distance`` (points (k, 3) m -> (k,) m, negative inside; e.g. a
+    :class:`~gpis_jax.mesh_distance.MeshDistance` of the object's mesh) places the interior sample
+    (:func:`interior_point`); None judges inside from the samples.
     """
     samples, info = validate_samples(
         points, normals, min_points=config.min_points, duplicate_tol=config.duplicate_tol, where=where
     )
-    x, y, centre, p_max, interior = training_set(samples, config.interior)
+    x, y, centre, p_max, interior = training_set(samples, config.interior, signed_distance)
     with _float64():
         kernel = make_kernel(config, x)
         gram = np.asarray(jax.jit(_gram)(jax.tree_util.tree_map(jnp.asarray, kernel), jnp.asarray(x)))

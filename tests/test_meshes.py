@@ -2,10 +2,12 @@
 shapes, names from dataset layouts, and the fidelity guard. The shapes are generated in code
 (gpis_jax.procedural); no third-party scan is used."""
 
+import dataclasses
 import json
 import warnings
 
 import igl
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
@@ -15,6 +17,7 @@ from gpis_jax import procedural
 from gpis_jax.errors import ConfigError, MeshError
 from gpis_jax.fidelity import fidelity_guard, suggested_samples
 from gpis_jax.mesh_cleaning import clean_mesh
+from gpis_jax.mesh_distance import MeshDistance
 from gpis_jax.objects import dense_samples, load_object, object_name, sample_surface
 from gpis_jax.orientation import orient_mesh
 from gpis_jax.pipeline import fit_object
@@ -283,6 +286,26 @@ def test_fidelity_guard_warns_on_a_poor_fit_and_passes_a_good_one(files):
     strict = gp.GPISConfig(fidelity_distance_m=1e-6)
     with pytest.warns(UserWarning, match=r"mean distance .* mm > 0.001 mm"):
         assert not fidelity_guard(good.model, good.source, strict)["within_thresholds"]
+
+
+def test_thin_bowl_fits_within_10_deg_at_150_samples_with_its_interior_sample_in_the_wall(files):
+    """Issue 12's target on the thin bowl (defaults, ``--samples 150``): mean normal error at held-out
+    samples <= 10 deg; the interior sample (Eq. 11) lies inside the 3 mm wall (the mesh's exact test),
+    at l = -depth / p_max; the paper's rule (the centre, in the bowl's cavity, at l = -1) fits worse."""
+    config = gp.GPISConfig(num_samples=150)
+    fitted = fit_object(str(files["bowl", "clean"]), config)
+    check = fidelity_guard(fitted.model, fitted.source, config, warn=False)
+    assert check["normal_error_deg_mean"] <= 10.0, check
+    mesh = MeshDistance(fitted.source.mesh)
+    interior = np.asarray(fitted.model.interior, float)
+    depth = -float(mesh(interior[None])[0])
+    assert depth > 0
+    x = (interior - np.asarray(fitted.model.centre)) / float(fitted.model.scale)
+    assert float(gp.mean_normalized(fitted.model, jnp.asarray(x))[0]) == pytest.approx(-depth / float(fitted.model.scale), abs=2e-3)
+    paper = dataclasses.replace(config, interior="centre")
+    paper_fit = fit_object(str(files["bowl", "clean"]), paper)
+    assert mesh(np.asarray(paper_fit.model.interior, float)[None])[0] > 0  # the centre is outside the bowl
+    assert fidelity_guard(paper_fit.model, paper_fit.source, paper, warn=False)["normal_error_deg_mean"] > check["normal_error_deg_mean"] + 2
 
 
 def test_fidelity_guard_is_written_into_results_json(files, tmp_path):

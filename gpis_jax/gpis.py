@@ -16,18 +16,23 @@ inputs X").
 Where the interior sample goes (``[gpis] interior``). The paper puts it at the cloud centre
 with ``y = -1`` (``"centre"``, Eq. 11). For a non-convex object the centre can lie *outside* the
 object (a curved banana: its centre is in the concave bay; a bowl: in its cavity), and the GP then
-grows a spurious blob of surface around it. The default ``"deepest"`` keeps the centre whenever it is
-inside and otherwise moves the interior sample to the candidate ``p_i - t n_i`` (t from 0.2% to 30%
-of p_max, geometrically spaced, so a 4 mm wall gets candidates too) that is inside and deepest: a
-point near the medial axis. "Inside" and "deep" come from the mesh's exact signed distance when the
-object has a mesh (:func:`fit`'s ``signed_distance``, :class:`~gpis_jax.mesh_distance.MeshDistance`;
-the samples alone misjudge thin walls: behind the tangent planes of the nearest samples can be the
-cavity of a bowl), else from the samples (behind the tangent planes of the 3 nearest samples, the
-distance to the nearest one). Its target is then ``l = -depth / p_max`` (the normalised distance to
-the surface), not -1: the surface samples already ask for ``|dl/dx| = 1``, and a -1 two millimetres
-inside a wall contradicts them (measured at held-out samples, 150 points, ``sample_normal_weight``
-0.1: mean normal error of a thin bowl 11.9 -> 6.9 deg, of the banana at the default 60 points 3.5 ->
-0.7 deg). The normalisation (Eq. 9) still uses the centre.
+grows a spurious blob of surface around it. The default ``"deepest"`` keeps the paper's rule whenever
+the centre is inside (judged from the samples: the centre is behind the tangent planes of its 3
+nearest samples) and otherwise moves the interior sample to the candidate ``p_i - t n_i`` (t from 2%
+to 30% of p_max) that is inside and farthest from every surface sample: a point near the medial axis;
+its target stays -1.
+
+``"medial"`` (for thin walls and scans; beyond the paper): the same search, but "inside" and "deep"
+come from the mesh's exact signed distance when the object has a mesh (:func:`fit`'s
+``signed_distance``, :class:`~gpis_jax.mesh_distance.MeshDistance`; the samples alone misjudge thin
+walls: behind the tangent planes of the nearest samples can be the cavity of a bowl), candidates
+start at 0.2% of p_max (geometrically spaced, so a 3 mm wall has some), and the target is
+``l = -depth / p_max`` (the normalised distance to the surface), not -1: the surface samples ask for
+``|dl/dx| = 1``, and a -1 two millimetres inside a wall contradicts them. Measured at 2,000 held-out
+samples (``benchmarks/meshes.py``'s shapes, ``sample_normal_weight = 0.1``, 150 points): mean normal
+error of the thin bowl 11.9 -> 6.9 deg, of the mug 14.8 -> 11.4 deg; the banana at the default 60
+points 3.5 -> 0.7 deg. It is not the default yet because every published table was measured with
+``"deepest"``. The normalisation (Eq. 9) uses the centre in every rule.
 
 The Gram matrix. With the gradient blocks, the paper's kernel gives a symmetric but indefinite
 ``K + sigma^2 I`` (Cholesky fails), so the fit uses an LU factorisation (partial pivoting, float64 on
@@ -74,16 +79,17 @@ class GPISConfig:
     rbf_amplitude: float = 1.0  # RBF prior variance of l
     duplicate_tol: float = 1e-4  # points closer than this fraction of p_max are merged
     min_points: int = 10  # fewer surface points than this is an error
-    interior: str = "deepest"  # interior sample (Eq. 11): "centre" (the paper: the centre, l = -1) or "deepest" (the centre if inside, else a medial point; l = -depth/p_max)
+    interior: str = "deepest"  # interior sample (Eq. 11): "centre" (the paper: the centre, l = -1), "deepest" (the centre if inside, else a deep point by the samples; l = -1) or "medial" (as deepest, judged by the mesh, l = -depth/p_max: for thin walls)
     sample_seed: int = 0  # seed of the surface sampling
-    sample_normal_weight: float = 0.1  # farthest-point sampling distance^2 = |dp|^2 + (w p_max)^2 |dn|^2: w > 0 samples both sides of thin walls and more of sharp edges; 0: plain distance (the paper's even spread)
+    sample_normal_weight: float = 0.0  # farthest-point sampling distance^2 = |dp|^2 + (w p_max)^2 |dn|^2: w > 0 (e.g. 0.1) samples both sides of thin walls; 0: plain distance (the paper's even spread)
     mesh_components: str = "all"  # mesh cleaning keeps "all" non-debris connected pieces or only the "largest"
     fidelity_points: int = 2000  # held-out surface samples of the fidelity check (the gpis command and every sweep)
     fidelity_normal_deg: float = 15.0  # fidelity guard: warn when the mean normal error at held-out samples exceeds this (deg)
     fidelity_distance_m: float = 0.002  # fidelity guard: warn when the mean distance error at held-out samples exceeds this (m)
 
     def validate(self, section: str = "gpis") -> None:
-        require(self.interior in ("centre", "deepest"), section, f"interior must be 'centre' or 'deepest', got {self.interior!r}")
+        require(self.interior in ("centre", "deepest", "medial"), section,
+                f"interior must be 'centre', 'deepest' or 'medial', got {self.interior!r}")
         require(self.kernel in ("thin_plate", "rbf"), section, f"kernel must be 'thin_plate' or 'rbf', got {self.kernel!r}")
         require(self.num_samples >= self.min_points, section,
                 f"num_samples must be >= min_points = {self.min_points}, got {self.num_samples}")
@@ -196,15 +202,26 @@ def interior_point(points, normals, centre, p_max, rule: str = "deepest", signed
     Args:
       points, normals: (m, 3) surface samples (m) and outward unit normals.
       centre: (3,) the cloud centre (m); p_max: the normalisation scale (m).
-      rule: ``"centre"`` (the paper: the centre, target -1) or ``"deepest"``.
-      signed_distance: ``f(points (k, 3)) -> (k,)`` metres, negative inside (the mesh's exact one);
-        None: judged from the samples.
+      rule: ``"centre"`` (the paper), ``"deepest"`` or ``"medial"``.
+      signed_distance: ``"medial"`` only: ``f(points (k, 3)) -> (k,)`` metres, negative inside (the
+        mesh's exact one); None: judged from the samples.
 
     Returns:
-      ``(interior (3,) m, target l)``: -1 for ``"centre"``, ``-depth / p_max`` for ``"deepest"``.
+      ``(interior (3,) m, target l)``: -1, except ``-depth / p_max`` for ``"medial"``.
     """
     if rule == "centre":
         return centre, -1.0
+    if rule == "deepest":
+        if _is_inside(centre[None], points, normals)[0]:
+            return centre, -1.0
+        depths = np.linspace(0.02, 0.3, 15) * p_max
+        candidates = (points[:, None, :] - depths[None, :, None] * normals[:, None, :]).reshape(-1, 3)
+        inside = _is_inside(candidates, points, normals)
+        if not inside.any():
+            return centre, -1.0
+        candidates = candidates[inside]
+        clearance, _ = scipy.spatial.cKDTree(points).query(candidates)
+        return candidates[np.argmax(clearance)], -1.0
     if signed_distance is None:
         signed_distance = _sample_signed_distance(points, normals)
     centre_depth = -float(np.asarray(signed_distance(centre[None]))[0])

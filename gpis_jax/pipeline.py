@@ -29,13 +29,14 @@ def fit_object(object_spec, config: gp.GPISConfig = gp.GPISConfig(), *, scale: f
                name: str | None = None) -> FittedObject:
     """Load ``object_spec`` (a built-in name or a mesh/cloud path; ``name`` overrides the name it goes
     by, ``config.mesh_components`` picks the mesh pieces kept), sample ``config.num_samples`` surface
-    points with ``config.sample_seed`` and fit the GPIS, its interior sample placed by the mesh's exact
-    signed distance when there is a mesh (errors: see ``load_object``, ``fit``). An object
+    points with ``config.sample_seed`` and fit the GPIS (``interior = "medial"``: its interior sample
+    placed by the mesh's exact signed distance when there is a mesh; errors: see ``load_object``, ``fit``). An object
     that looks like millimetres (``scale`` None, largest extent > 2 m) is refused here, not merely
     warned about: a grasp plan on it would be meaningless (pass ``scale=0.001``, or ``scale=1``)."""
     source = load_object(object_spec, scale=scale, name=name, components=config.mesh_components, unit_check="error")
     samples = sample_surface(source, count=config.num_samples, seed=config.sample_seed,
                              normal_weight=config.sample_normal_weight)
-    inside = MeshDistance(source.mesh, name=source.name) if source.mesh is not None else None  # the interior sample's exact test
+    medial = config.interior == "medial" and source.mesh is not None
+    inside = MeshDistance(source.mesh, name=source.name) if medial else None  # the "medial" interior's exact test
     model, report = gp.fit(samples.points, samples.normals, config, where=source.name, signed_distance=inside)
     return FittedObject(model, report, samples, source)

@@ -317,11 +317,14 @@ PAPER_METHOD = dict(collision_gain=0.0, self_collision_gain=0.0, attractor_spaci
 """The ``[planner]`` switches that turn the improvements off: the paper's method (``configs/paper.toml``)."""
 PAPER_GRID = dict(up="polar")
 """The ``[grid]`` switches of the paper's method: the palm's up axis along e_phi (Sec. IV-B)."""
+PAPER_BASELINE = dict(approach="fixed", num_directions=64)
+"""The ``[baseline]`` of the paper's method: the palm fixed at the grid pose (Sec. IV-C), as before the search."""
 
 
 def paper_method(config: Config) -> Config:
     """``config`` with the paper's unmodified planning method (every beyond-the-paper term off)."""
-    return _replace_section(_replace_section(config, "planner", **PAPER_METHOD), "grid", **PAPER_GRID)
+    config = _replace_section(_replace_section(config, "planner", **PAPER_METHOD), "grid", **PAPER_GRID)
+    return _replace_section(config, "baseline", **PAPER_BASELINE)
 
 
 def shipped_config(name: str) -> Path:

@@ -36,18 +36,21 @@ def test_fit_reproduces_training_values_and_normals(fitted):
     assert report.train_value_rmse < 5e-3 and report.train_normal_rmse < 5e-3
     unit = batch(lambda p: gp.surface(model, p)[1])(jnp.asarray(points))
     assert np.degrees(np.arccos(np.clip(np.sum(unit * normals, 1), -1, 1))).max() < 2.0
-    # The extra samples (Eq. 11-12): inside is negative (the default "deepest" rule: the centre, at
-    # minus its normalised distance to the nearest sample), the unit sphere is positive.
-    depth = np.min(np.linalg.norm(points - points.mean(axis=0), axis=1)) / float(model.scale)
-    assert float(gp.mean_normalized(model, jnp.zeros(3))[0]) == pytest.approx(-depth, abs=3e-2)
+    # The extra samples (Eq. 11-12): inside is negative, the unit sphere is positive.
+    assert float(gp.mean_normalized(model, jnp.zeros(3))[0]) == pytest.approx(-1.0, abs=3e-2)
     assert float(gp.mean_normalized(model, model.train_x[-1])[0]) == pytest.approx(1.0, abs=3e-2)
 
 
-def test_paper_interior_rule_keeps_minus_one_at_the_centre():
-    """``interior = "centre"`` is Eq. 11 as printed: the centre with l = -1."""
+def test_medial_interior_rule_targets_minus_the_normalised_depth():
+    """``interior = "medial"`` on a cloud (no mesh): the centre (inside), at l = -depth / p_max with
+    depth its distance to the nearest sample; the other rules keep Eq. 11's -1."""
     points, normals = ellipsoid_cloud()
-    model, _ = gp.fit(points, normals, gp.GPISConfig(interior="centre"))
-    assert float(gp.mean_normalized(model, jnp.zeros(3))[0]) == pytest.approx(-1.0, abs=3e-2)
+    model, _ = gp.fit(points, normals, gp.GPISConfig(interior="medial"))
+    depth = np.min(np.linalg.norm(points - points.mean(axis=0), axis=1)) / float(model.scale)
+    assert 0.05 < depth < 0.5
+    assert float(gp.mean_normalized(model, jnp.zeros(3))[0]) == pytest.approx(-depth, abs=3e-2)
+    paper, _ = gp.fit(points, normals, gp.GPISConfig(interior="centre"))
+    assert float(gp.mean_normalized(paper, jnp.zeros(3))[0]) == pytest.approx(-1.0, abs=3e-2)
 
 
 def test_fit_report(fitted):

@@ -289,10 +289,11 @@ def test_fidelity_guard_warns_on_a_poor_fit_and_passes_a_good_one(files):
 
 
 def test_thin_bowl_fits_within_10_deg_at_150_samples_with_its_interior_sample_in_the_wall(files):
-    """Issue 12's target on the thin bowl (defaults, ``--samples 150``): mean normal error at held-out
-    samples <= 10 deg; the interior sample (Eq. 11) lies inside the 3 mm wall (the mesh's exact test),
-    at l = -depth / p_max; the paper's rule (the centre, in the bowl's cavity, at l = -1) fits worse."""
-    config = gp.GPISConfig(num_samples=150)
+    """Issue 12's target on the thin bowl (``--samples 150``, ``[gpis] interior = "medial"``,
+    ``sample_normal_weight = 0.1``): mean normal error at held-out samples <= 10 deg; the interior
+    sample (Eq. 11) lies inside the wall (the mesh's exact test), at l = -depth / p_max; the paper's
+    rule (the centre, in the bowl's cavity, at l = -1) fits worse."""
+    config = gp.GPISConfig(num_samples=150, interior="medial", sample_normal_weight=0.1)
     fitted = fit_object(str(files["bowl", "clean"]), config)
     check = fidelity_guard(fitted.model, fitted.source, config, warn=False)
     assert check["normal_error_deg_mean"] <= 10.0, check

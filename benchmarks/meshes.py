@@ -70,9 +70,9 @@ def write_variants(shape: procedural.ProceduralShape, folder: Path) -> dict:
     return out
 
 
-def measure(path: Path, scale, samples: int, normal_weight: float = 0.0) -> dict:
+def measure(path: Path, scale, samples: int, normal_weight: float = 0.0, interior: str = "deepest") -> dict:
     """Load + fit ``path`` at ``samples`` points; the fidelity guard's numbers and the loader facts."""
-    config = gp.GPISConfig(num_samples=samples, sample_normal_weight=normal_weight)
+    config = gp.GPISConfig(num_samples=samples, sample_normal_weight=normal_weight, interior=interior)
     started = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -90,7 +90,8 @@ def measure(path: Path, scale, samples: int, normal_weight: float = 0.0) -> dict
             "fit_s": fit_s, "warnings": [str(w.message) for w in caught]}
 
 
-def sweep_rows(shape: str, paths: dict, hands: list, poses: int, samples: int, normal_weight: float) -> list[dict]:
+def sweep_rows(shape: str, paths: dict, hands: list, poses: int, samples: int, normal_weight: float,
+               interior: str = "deepest") -> list[dict]:
     """One sweep per hand and per variant (clean, slivers) of ``shape``: the rate of every level."""
     import dataclasses
 
@@ -98,7 +99,7 @@ def sweep_rows(shape: str, paths: dict, hands: list, poses: int, samples: int, n
     from planners.sweep import run_sweep
 
     config = apply_overrides(Config(), poses=poses, samples=samples)
-    config = config.replace(gpis=dataclasses.replace(config.gpis, sample_normal_weight=normal_weight))
+    config = config.replace(gpis=dataclasses.replace(config.gpis, sample_normal_weight=normal_weight, interior=interior))
     rows = []
     for hand in hands:
         for variant in ("clean", "slivers"):
@@ -108,7 +109,7 @@ def sweep_rows(shape: str, paths: dict, hands: list, poses: int, samples: int, n
                 warnings.simplefilter("ignore")
                 summary = run_sweep(hand, str(path), config, scale=scale, progress=False).summary
             rows.append({"hand": hand, "object": shape, "variant": variant, "poses": poses, "samples": samples,
-                         "normal_weight": normal_weight,
+                         "normal_weight": normal_weight, "interior": interior,
                          "gpis_normal_error_deg_mean": summary["gpis_fidelity"]["normal_error_deg_mean"],
                          **{key: summary[key] for key in ("converged_rate", "collision_free_rate", "self_collision_free_rate",
                                                           "force_closure_rate", "feasible_rate")},
@@ -129,6 +130,8 @@ def main(argv=None):
     parser.add_argument("--sweep-hands", default="dora", help="comma-separated hands of those sweeps")
     parser.add_argument("--sweep-samples", type=int, default=150, help="GPIS samples of those sweeps")
     parser.add_argument("--sweep-normal-weight", type=float, default=0.1, help="[gpis] sample_normal_weight of those sweeps")
+    parser.add_argument("--interior", default="deepest", choices=["centre", "deepest", "medial"],
+                        help="[gpis] interior of every fit and sweep")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     counts = parse_list(args.samples, int)
@@ -148,7 +151,7 @@ def main(argv=None):
                 for weight in weights:
                     for samples in counts:
                         rows.append({"shape": name, "variant": variant, "samples": samples, "normal_weight": weight,
-                                     **measure(path, scale, samples, weight)})
+                                     "interior": args.interior, **measure(path, scale, samples, weight, args.interior)})
                         print_row(rows[-1], COLUMNS)
         for name in parse_list(args.convex):
             path = folder / "convex" / name / "model.stl"
@@ -156,18 +159,18 @@ def main(argv=None):
             make_object(name).export(path)
             for weight in weights:
                 rows.append({"shape": name, "variant": "clean", "samples": 60, "normal_weight": weight,
-                             **measure(path, None, 60, weight)})
+                             "interior": args.interior, **measure(path, None, 60, weight, args.interior)})
                 print_row(rows[-1], COLUMNS)
         if args.sweep_poses:
             for name, paths in shape_paths.items():
                 sweeps += sweep_rows(name, paths, parse_list(args.sweep_hands), args.sweep_poses, args.sweep_samples,
-                                     args.sweep_normal_weight)
+                                     args.sweep_normal_weight, args.interior)
     device = jax.default_backend()
     out = args.out or f"benchmarks/results/meshes-{device}-{datetime.date.today().isoformat()}.json"
     settings = {"samples": counts, "normal_weights": weights, "shapes": parse_list(args.shapes), "variants": list(VARIANTS),
                 "convex": parse_list(args.convex), "held_out_points": gp.GPISConfig().fidelity_points,
                 "sliver_pairs": 24, "sweep_poses": args.sweep_poses, "sweep_samples": args.sweep_samples,
-                "sweep_normal_weight": args.sweep_normal_weight, "sweep_hands": parse_list(args.sweep_hands)}
+                "sweep_normal_weight": args.sweep_normal_weight, "sweep_hands": parse_list(args.sweep_hands), "interior": args.interior}
     write_results(out, "procedural scan-like meshes: loader path and GPIS fidelity", settings, rows, sweeps=sweeps)
 
 

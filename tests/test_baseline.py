@@ -34,16 +34,6 @@ CONFIG = Config(grid=GridConfig(num_azimuth=3, num_polar=3))
 FIXED = BaselineConfig(approach="fixed", num_directions=32, closing_steps=20)
 SEARCH = dataclasses.replace(FIXED, approach="search", approach_steps=4)
 
-_COMPILES: list = []
-jax.monitoring.register_event_duration_secs_listener(
-    lambda name, seconds, **_: _COMPILES.append(seconds) if name == "/jax/core/compile/backend_compile_duration" else None)
-
-
-def compiles_during(function, *args, **kwargs):
-    """``(output, number of XLA compilations while running it)``."""
-    before = len(_COMPILES)
-    output = jax.block_until_ready(function(*args, **kwargs))
-    return output, len(_COMPILES) - before
 
 
 @pytest.fixture(scope="module")
@@ -180,7 +170,7 @@ def feasible_on_host(scene, state):
 
 # ---------------------------------------------------------------------------------------- tests
 
-def test_fixed_mode_is_the_previous_baseline(scene):
+def test_fixed_mode_is_the_previous_baseline(scene, compiles_during):
     """``approach = "fixed"`` keeps the palm at the grid pose and returns, per finger, the previous
     baseline's contact (the host re-implementation); the search-only fields change nothing in it."""
     state = scene.fixed
@@ -233,7 +223,7 @@ def test_search_grasps_where_the_fixed_palm_cannot(scene):
             assert inside[finger_of_point == finger].max() <= SEARCH.penetration_tol + slack, (b, finger)
 
 
-def test_seed_mode_and_other_fields_do_not_recompile(scene):
+def test_seed_mode_and_other_fields_do_not_recompile(scene, compiles_during):
     """Only the shapes (directions, samples, bisections) are static: the seed, the mode (the fixture
     ran both), the depth count and the floats reuse the one compilation, and each changes the result."""
     one = dataclasses.replace(SEARCH, approach_steps=1)  # cheaper runs: the depth count is traced too

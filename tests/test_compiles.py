@@ -19,16 +19,6 @@ from planners.config import GridConfig, PlannerConfig, QualityConfig, planner_co
 from planners.grid import palm_grid
 from planners.quality import _epsilon_batch, epsilon_batch
 
-_COMPILES: list = []
-jax.monitoring.register_event_duration_secs_listener(
-    lambda name, seconds, **_: _COMPILES.append(seconds) if name == "/jax/core/compile/backend_compile_duration" else None)
-
-
-def compiles_during(function, *args, **kwargs):
-    """``(output, number of XLA compilations while running it)``."""
-    before = len(_COMPILES)
-    output = jax.block_until_ready(function(*args, **kwargs))
-    return output, len(_COMPILES) - before
 
 
 CONFIG = PlannerConfig(max_steps=60)
@@ -65,7 +55,7 @@ def test_config_pytree_splits_gains_from_static_options():
     assert float(switched(CONFIG)) == pytest.approx(2 * CONFIG.beta)
 
 
-def test_other_gains_reuse_the_compiled_plan(sphere):
+def test_other_gains_reuse_the_compiled_plan(sphere, compiles_during):
     problem, grid = sphere
     poses = (grid.palm_pos[:4], grid.palm_rot[:4])
     (first, _), _ = compiles_during(pl.plan, problem, *poses, CONFIG, chunk_steps=20)
@@ -134,7 +124,7 @@ def test_give_up_rule_stops_poses_without_progress(sphere):
     assert not np.any(np.asarray(off.reason) == pl.NO_PROGRESS)
 
 
-def test_quality_friction_is_traced():
+def test_quality_friction_is_traced(compiles_during):
     rng = np.random.default_rng(0)
     points = rng.normal(size=(5, 3, 3))
     normals = -points / np.linalg.norm(points, axis=-1, keepdims=True)

@@ -45,7 +45,8 @@ def enable_compilation_cache() -> str | None:
 
 
 def _add_common(parser):
-    parser.add_argument("--config", help="TOML config file (see configs/default.toml); unknown keys are errors")
+    parser.add_argument("--config", help="TOML config file (see configs/default.toml; unknown keys are errors) or a "
+                        "shipped config's name: paper, thin_walls, table1, table2, table3")
     parser.add_argument("--force", action="store_true", help="overwrite existing result files in --out")
 
 

@@ -344,10 +344,13 @@ def shipped_config(name: str) -> Path:
 
 
 def load_config(path: str | Path | None = None) -> Config:
-    """The defaults, updated from the TOML file at ``path`` (if given)."""
+    """The defaults, updated from the TOML file at ``path`` (if given). A bare name that is not a file
+    (no folder, no suffix: ``paper``, ``thin_walls``) is a shipped config (:func:`shipped_config`)."""
     if path is None:
         return Config()
     path = Path(path)
+    if not path.is_file() and path.parent == Path(".") and not path.suffix:
+        path = shipped_config(path.name)  # a missing one is a ConfigError naming the shipped ones
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
     try:

@@ -68,3 +68,19 @@ def test_shipped_configs_are_package_data_and_a_missing_one_is_an_error():
         assert shipped_config(name).read_text() == (CONFIGS / f"{name}.toml").read_text()
     with pytest.raises(ConfigError, match="table9.*shipped: default, paper, table1"):
         shipped_config("table9")
+
+
+def test_config_option_takes_a_shipped_name(tmp_path, monkeypatch):
+    """``--config thin_walls`` (a bare name that is no file) loads the shipped config; a file of that
+    name in the working folder wins; an unknown name is the named error listing the shipped ones."""
+    from gpis_jax.errors import ConfigError
+    from planners.config import load_config
+
+    thin = load_config("thin_walls")
+    assert (thin.gpis.num_samples, thin.gpis.sample_normal_weight, thin.gpis.interior) == (150, 0.1, "medial")
+    assert load_config("paper") == load_config(CONFIGS / "paper.toml")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "paper").write_text("[gpis]\nnum_samples = 70\n")
+    assert load_config("paper").gpis.num_samples == 70
+    with pytest.raises(ConfigError, match="'thick_walls' not found.*shipped: default, paper"):
+        load_config("thick_walls")

@@ -23,6 +23,7 @@ from gpis_jax.orientation import orient_mesh
 from gpis_jax.pipeline import fit_object
 from gpis_jax.samples import estimate_normals
 from planners.cli import main
+from planners.config import load_config
 
 
 @pytest.fixture(scope="module")
@@ -273,7 +274,8 @@ def test_name_override_in_the_python_api_and_generic_names_on_load(files):
 def test_fidelity_guard_warns_on_a_poor_fit_and_passes_a_good_one(files):
     config = gp.GPISConfig()
     fitted = fit_object(str(files["bowl", "clean"]), config)
-    with pytest.warns(UserWarning, match=r"fits its object poorly.*mean normal error .* deg > 15 deg.*--samples 150 \(now 60"):
+    with pytest.warns(UserWarning, match=r"fits its object poorly.*mean normal error .* deg > 15 deg.*--samples 150 \(now 60"
+                                         r".*--config thin_walls"):
         check = fidelity_guard(fitted.model, fitted.source, config)
     assert not check["within_thresholds"] and check["suggested_samples"] == suggested_samples(60) == 150
     assert check["normal_error_deg_mean"] > 15 and check["loader_path"] == "closed" and check["held_out_points"] == 2000
@@ -289,11 +291,11 @@ def test_fidelity_guard_warns_on_a_poor_fit_and_passes_a_good_one(files):
 
 
 def test_thin_bowl_fits_within_10_deg_at_150_samples_with_its_interior_sample_in_the_wall(files):
-    """Issue 12's target on the thin bowl (``--samples 150``, ``[gpis] interior = "medial"``,
-    ``sample_normal_weight = 0.1``): mean normal error at held-out samples <= 10 deg; the interior
-    sample (Eq. 11) lies inside the wall (the mesh's exact test), at l = -depth / p_max; the paper's
-    rule (the centre, in the bowl's cavity, at l = -1) fits worse."""
-    config = gp.GPISConfig(num_samples=150, interior="medial", sample_normal_weight=0.1)
+    """Issue 12's target on the thin bowl with ``--config thin_walls`` (150 samples, ``[gpis] interior =
+    "medial"``, ``sample_normal_weight = 0.1``): mean normal error at held-out samples <= 10 deg; the
+    interior sample (Eq. 11) lies inside the wall (the mesh's exact test), at l = -depth / p_max; the
+    paper's rule (the centre, in the bowl's cavity, at l = -1) fits worse."""
+    config = load_config("thin_walls").gpis
     fitted = fit_object(str(files["bowl", "clean"]), config)
     check = fidelity_guard(fitted.model, fitted.source, config, warn=False)
     assert check["normal_error_deg_mean"] <= 10.0, check

@@ -35,6 +35,27 @@ from .config import PlannerConfig
 from .planner import BatchTooLarge, Problem, plan, stack_problems
 
 MEMORY_SHARE = 0.6  # a batch may use this share of the free device memory
+FORCED_CPU_DEVICES_FLAG = "--xla_force_host_platform_device_count"
+SERIAL_EIGEN_FLAG = "--xla_cpu_multi_thread_eigen=false"
+
+
+def guard_forced_cpu_devices(environ=os.environ) -> bool:
+    """Before JAX starts its CPU backend: with forced host devices (``XLA_FLAGS`` has
+    ``--xla_force_host_platform_device_count``), add ``--xla_cpu_multi_thread_eigen=false`` unless
+    the user set that flag. Returns whether it was added.
+
+    Why: every forced CPU device runs its loop on a thread of XLA's one intra-op (Eigen) pool, and
+    the batched LAPACK calls inside the planner step (``lapack_spotrf_ffi``, ``ParallelBatchMap``)
+    queue work on the same pool and block waiting for it. With 4 devices on a 2-core host every pool
+    thread ended up waiting (measured: a 20-object x 400-pose sweep on 4 forced devices hung, all
+    threads in ``futex_do_wait``, gdb showing 4 threads in ``CholeskyFactorization`` ->
+    ``BlockingCounter::Wait``). Serial Eigen inside each device keeps the devices themselves parallel.
+    Call it before the first JAX computation (the CLI and ``benchmarks.scaleout`` do)."""
+    flags = environ.get("XLA_FLAGS", "")
+    if FORCED_CPU_DEVICES_FLAG not in flags or "xla_cpu_multi_thread_eigen" in flags:
+        return False
+    environ["XLA_FLAGS"] = f"{flags} {SERIAL_EIGEN_FLAG}".strip()
+    return True
 MAX_CHUNK = 1 << 16  # rows per device per batch at most (the default when memory is not limiting)
 MIN_CHUNK = 8  # below this a batch that does not fit is an error
 

@@ -50,9 +50,6 @@ def dataset_folder(folder: Path, count: int) -> list[str]:
 
 
 def main(argv=None):
-    from planners.batching import guard_forced_cpu_devices
-
-    guard_forced_cpu_devices()  # before JAX starts: forced CPU devices could deadlock (planners/batching.py)
     import jax
 
     from planners.config import apply_overrides, load_config

@@ -35,27 +35,28 @@ from .config import PlannerConfig
 from .planner import BatchTooLarge, Problem, plan, stack_problems
 
 MEMORY_SHARE = 0.6  # a batch may use this share of the free device memory
-FORCED_CPU_DEVICES_FLAG = "--xla_force_host_platform_device_count"
-SERIAL_EIGEN_FLAG = "--xla_cpu_multi_thread_eigen=false"
 
 
-def guard_forced_cpu_devices(environ=os.environ) -> bool:
-    """Before JAX starts its CPU backend: with forced host devices (``XLA_FLAGS`` has
-    ``--xla_force_host_platform_device_count``), add ``--xla_cpu_multi_thread_eigen=false`` unless
-    the user set that flag. Returns whether it was added.
+def cpu_pool_hazard(devices: int, platform: str, cores: int | None = None) -> str | None:
+    """The warning for ``devices`` devices of ``platform`` on a host of ``cores`` CPUs (default: this
+    host's usable CPUs), or None when there is no hazard.
 
-    Why: every forced CPU device runs its loop on a thread of XLA's one intra-op (Eigen) pool, and
-    the batched LAPACK calls inside the planner step (``lapack_spotrf_ffi``, ``ParallelBatchMap``)
-    queue work on the same pool and block waiting for it. With 4 devices on a 2-core host every pool
-    thread ended up waiting (measured: a 20-object x 400-pose sweep on 4 forced devices hung, all
-    threads in ``futex_do_wait``, gdb showing 4 threads in ``CholeskyFactorization`` ->
-    ``BlockingCounter::Wait``). Serial Eigen inside each device keeps the devices themselves parallel.
-    Call it before the first JAX computation (the CLI and ``benchmarks.scaleout`` do)."""
-    flags = environ.get("XLA_FLAGS", "")
-    if FORCED_CPU_DEVICES_FLAG not in flags or "xla_cpu_multi_thread_eigen" in flags:
-        return False
-    environ["XLA_FLAGS"] = f"{flags} {SERIAL_EIGEN_FLAG}".strip()
-    return True
+    XLA runs every CPU device's program on one shared intra-op thread pool (one thread per core),
+    and the batched LAPACK Cholesky of the IK step (``damped_pinv``; ``lapack_spotrf_ffi``,
+    ``ParallelBatchMap``) queues work on that pool and blocks until it is done. With at least as many
+    forced CPU devices as cores, every pool thread can end up blocked: measured, a 20-object x
+    400-pose sweep on 4 forced devices of a 2-core host hung (all threads in ``futex_do_wait``; gdb:
+    4 threads in ``CholeskyFactorization`` -> ``BlockingCounter::Wait``), with
+    ``--xla_cpu_multi_thread_eigen=false`` too. Small batches (a few dozen poses per device) run the
+    factorisation inline and finish. GPUs are not affected."""
+    if platform != "cpu" or devices < 2:
+        return None
+    cores = cores if cores is not None else len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    if devices < cores:
+        return None
+    return (f"{devices} CPU devices on a {cores}-core host: large batches may deadlock in XLA's shared CPU thread pool "
+            f"(batched LAPACK Cholesky inside every device's loop; planners/batching.py cpu_pool_hazard). "
+            f"Use fewer forced devices than cores (--devices {max(cores - 1, 1)}), or small --chunk values")
 MAX_CHUNK = 1 << 16  # rows per device per batch at most (the default when memory is not limiting)
 MIN_CHUNK = 8  # below this a batch that does not fit is an error
 
@@ -70,6 +71,11 @@ def device_mesh(devices: int | None = None):
     if not 1 <= count <= len(local):
         raise OptionError(f"--devices {devices}: this process has {len(local)} local device(s) "
                           f"({local[0].platform}); choose 1..{len(local)}")
+    hazard = cpu_pool_hazard(count, local[0].platform)
+    if hazard:
+        import warnings
+
+        warnings.warn(hazard, stacklevel=2)
     return None if count == 1 else Mesh(np.array(local[:count]), ("poses",))
 
 

@@ -374,10 +374,6 @@ def main(argv=None) -> int:
     guard_user_setting()  # before anything imports mujoco
     from gpis_jax.errors import GraspInputError
 
-    from .batching import guard_forced_cpu_devices
-
-    guard_forced_cpu_devices()  # before JAX starts its CPU backend (forced devices could deadlock)
-
     args = build_parser().parse_args(argv)
     enable_compilation_cache()  # after parsing: --help and bad arguments stay instant
     if getattr(args, "name_option", None):

@@ -205,17 +205,13 @@ def test_dataset_refuses_existing_results_before_planning(tmp_path, capsys):
     assert code == 2 and "local device" in capsys.readouterr().err
 
 
-def test_forced_cpu_devices_get_serial_eigen_unless_the_user_chose():
-    """With forced host devices the guard adds --xla_cpu_multi_thread_eigen=false (the batched LAPACK
-    calls of several device loops deadlocked XLA's shared pool on 2 cores, planners/batching.py);
-    without forced devices, or with the user's own choice of the flag, it changes nothing."""
-    from planners.batching import SERIAL_EIGEN_FLAG, guard_forced_cpu_devices
 
-    environ = {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
-    assert guard_forced_cpu_devices(environ) and environ["XLA_FLAGS"].split() == [
-        "--xla_force_host_platform_device_count=4", SERIAL_EIGEN_FLAG]
-    assert not guard_forced_cpu_devices(environ)  # once
-    mine = {"XLA_FLAGS": "--xla_force_host_platform_device_count=2 --xla_cpu_multi_thread_eigen=true"}
-    assert not guard_forced_cpu_devices(mine) and "=true" in mine["XLA_FLAGS"]
-    plain: dict = {}
-    assert not guard_forced_cpu_devices(plain) and plain == {}
+def test_as_many_cpu_devices_as_cores_are_warned_about():
+    """The deadlock hazard of forced CPU devices (planners/batching.py): warned from as many devices
+    as cores, never for GPUs or a single device."""
+    from planners.batching import cpu_pool_hazard
+
+    assert "deadlock" in cpu_pool_hazard(4, "cpu", cores=2) and "--devices 1" in cpu_pool_hazard(4, "cpu", cores=2)
+    assert "--devices 3" in cpu_pool_hazard(4, "cpu", cores=4)
+    assert cpu_pool_hazard(4, "cpu", cores=16) is None
+    assert cpu_pool_hazard(8, "gpu", cores=2) is None and cpu_pool_hazard(1, "cpu", cores=1) is None

@@ -457,6 +457,13 @@ def points_world(pose: HandPose, body, offset):
     return pose.palm_pos + _points_palm(pose, body, offset) @ pose.palm_rot.T
 
 
+def pose_fingertip_frames(hand: Hand, pose: HandPose):
+    """:func:`fingertip_frames` of a computed :class:`HandPose` (no second FK pass):
+    ``(tip_pos_world (n, 3) m, tip_normal_world (n, 3))``."""
+    sites = np.asarray(hand.tip_site_ids)
+    return _frames_to_world(hand, pose.palm_pos, pose.palm_rot, pose.data.site_xpos[sites], pose.data.site_xmat[sites])
+
+
 def points_jacobian(hand: Hand, pose: HandPose, body, offset):
     """Jacobians (P, 3, 6 + dof) of points fixed on bodies (as :func:`points_world`): the world
     velocity of each point for ``U = [v_palm, w_palm, qdot]`` (Eq. 13), i.e. blocks

@@ -100,7 +100,7 @@ import numpy as np
 from gpis_jax import gpis as gp
 from gpis_jax.precision import full_precision
 from gpis_jax.safe_math import angle_between, safe_norm
-from hands.kinematics import fingertip_frames, points_world, pose_hand
+from hands.kinematics import fingertip_frames, points_world, pose_fingertip_frames, pose_hand
 
 from .attractors import first_crossing, min_norm_weights
 from .config import BaselineConfig, PlannerConfig
@@ -216,15 +216,6 @@ class Candidates(NamedTuple):
     overlapping: jax.Array
 
 
-def _tip_frames(hand, pose):
-    """World fingertip positions and normals (n, 3), (n, 3) of a computed pose, as
-    :func:`hands.kinematics.fingertip_frames` (one FK serves the tips, the link points and the spheres)."""
-    sites = np.asarray(hand.tip_site_ids)
-    dtype = pose.palm_pos.dtype
-    normal_palm = jnp.einsum("nij,nj->ni", pose.data.site_xmat[sites], hand.tip_normal_axes.astype(dtype))
-    return pose.palm_pos + pose.data.site_xpos[sites] @ pose.palm_rot.T, normal_palm @ pose.palm_rot.T
-
-
 def _close_along(problem: Problem, palm_pos, palm_rot, direction, inputs: SearchInputs, config: BaselineConfig):
     """One closing direction (module docstring): the :class:`Candidates` of every finger.
 
@@ -248,7 +239,7 @@ def _close_along(problem: Problem, palm_pos, palm_rot, direction, inputs: Search
     found = crossed & (start_values > 0)  # a tip that starts inside has no candidate
     q_contact = joints(s_contact)
     pose = pose_hand(hand, palm_pos, palm_rot, q_contact)
-    tips, tip_normals = _tip_frames(hand, pose)
+    tips, tip_normals = pose_fingertip_frames(hand, pose)  # one FK serves the tips, link points and spheres
     # the link check: no point of the finger's links deeper than penetration_tol (inf: off)
     groups = link_groups(hand)
     finger_points = groups.finger_points

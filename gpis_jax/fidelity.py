@@ -102,9 +102,8 @@ def fidelity_guard(model: gp.GPIS, source, config: gp.GPISConfig = gp.GPISConfig
                    f"(now {config.num_samples}; [gpis] num_samples)"
                    + ("; for thin walls also sample both sides: [gpis] sample_normal_weight = 0.1"
                       if config.sample_normal_weight == 0 else "")
-                   + ("; and place the interior sample inside the wall: [gpis] interior = \"medial\""
-                      if config.interior != "medial" else "")
-                   + ("; all three: --config thin_walls" if config.interior != "medial" else ""))
+                   + ("; and place the interior sample inside the wall: [gpis] interior = \"medial\"; "
+                      "all three: --config thin_walls" if config.interior != "medial" else ""))
         if warn:
             warnings.warn(message, stacklevel=2)
     return {**stats, "loader_path": source.loader_path,

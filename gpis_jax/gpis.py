@@ -30,8 +30,8 @@ start at 0.2% of p_max (geometrically spaced, so a 3 mm wall has some), and the 
 ``l = -depth / p_max`` (the normalised distance to the surface), not -1: the surface samples ask for
 ``|dl/dx| = 1``, and a -1 two millimetres inside a wall contradicts them. Measured at 2,000 held-out
 samples (``benchmarks/meshes.py``'s shapes, ``sample_normal_weight = 0.1``, 150 points): mean normal
-error of the thin bowl 11.9 -> 6.9 deg, of the mug 14.8 -> 11.4 deg; the banana at the default 60
-points 3.5 -> 0.7 deg. It is not the default yet because every published table was measured with
+error of the thin bowl 11.9 -> 6.9 deg, of the mug 14.8 -> 11.4 deg; of the banana at 60 points
+(same sampling) 3.5 -> 0.7 deg. It is not the default yet because every published table was measured with
 ``"deepest"``. The normalisation (Eq. 9) uses the centre in every rule.
 
 The Gram matrix. With the gradient blocks, the paper's kernel gives a symmetric but indefinite
@@ -196,6 +196,11 @@ def _sample_signed_distance(points, normals):
     return signed_distance
 
 
+def _inward_candidates(points, normals, depths):
+    """Candidate interior points ``p_i - t n_i``, (m k, 3) m: every sample (m, 3) at every depth ``t`` (k,) m."""
+    return (points[:, None, :] - depths[None, :, None] * normals[:, None, :]).reshape(-1, 3)
+
+
 def interior_point(points, normals, centre, p_max, rule: str = "deepest", signed_distance=None):
     """The interior training sample (Eq. 11) and its target ``l``; see the module docstring.
 
@@ -214,8 +219,7 @@ def interior_point(points, normals, centre, p_max, rule: str = "deepest", signed
     if rule == "deepest":
         if _is_inside(centre[None], points, normals)[0]:
             return centre, -1.0
-        depths = np.linspace(0.02, 0.3, 15) * p_max
-        candidates = (points[:, None, :] - depths[None, :, None] * normals[:, None, :]).reshape(-1, 3)
+        candidates = _inward_candidates(points, normals, np.linspace(0.02, 0.3, 15) * p_max)
         inside = _is_inside(candidates, points, normals)
         if not inside.any():
             return centre, -1.0
@@ -227,8 +231,7 @@ def interior_point(points, normals, centre, p_max, rule: str = "deepest", signed
     centre_depth = -float(np.asarray(signed_distance(centre[None]))[0])
     if centre_depth > 0:
         return centre, -centre_depth / p_max
-    depths = np.geomspace(0.002, 0.3, 30) * p_max
-    candidates = (points[:, None, :] - depths[None, :, None] * normals[:, None, :]).reshape(-1, 3)
+    candidates = _inward_candidates(points, normals, np.geomspace(0.002, 0.3, 30) * p_max)
     depth = -np.asarray(signed_distance(candidates), dtype=np.float64)
     if not (depth > 0).any():  # nothing found inside (an open sheet): the centre, a small depth
         return centre, -float(np.min(scipy.spatial.cKDTree(points).query(centre[None])[0])) / p_max

@@ -24,6 +24,7 @@ devices").
 from __future__ import annotations
 
 import os
+import warnings
 from typing import Callable, NamedTuple
 
 import jax
@@ -35,6 +36,8 @@ from .config import PlannerConfig
 from .planner import BatchTooLarge, Problem, plan, stack_problems
 
 MEMORY_SHARE = 0.6  # a batch may use this share of the free device memory
+MAX_CHUNK = 1 << 16  # rows per device per batch at most (the default when memory is not limiting)
+MIN_CHUNK = 8  # below this a batch that does not fit is an error
 
 
 def cpu_pool_hazard(devices: int, platform: str, cores: int | None = None) -> str | None:
@@ -51,14 +54,13 @@ def cpu_pool_hazard(devices: int, platform: str, cores: int | None = None) -> st
     factorisation inline and finish. GPUs are not affected."""
     if platform != "cpu" or devices < 2:
         return None
-    cores = cores if cores is not None else len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     if devices < cores:
         return None
     return (f"{devices} CPU devices on a {cores}-core host: large batches may deadlock in XLA's shared CPU thread pool "
             f"(batched LAPACK Cholesky inside every device's loop; planners/batching.py cpu_pool_hazard). "
             f"Use fewer forced devices than cores (--devices {max(cores - 1, 1)}), or small --chunk values")
-MAX_CHUNK = 1 << 16  # rows per device per batch at most (the default when memory is not limiting)
-MIN_CHUNK = 8  # below this a batch that does not fit is an error
 
 
 def device_mesh(devices: int | None = None):
@@ -73,8 +75,6 @@ def device_mesh(devices: int | None = None):
                           f"({local[0].platform}); choose 1..{len(local)}")
     hazard = cpu_pool_hazard(count, local[0].platform)
     if hazard:
-        import warnings
-
         warnings.warn(hazard, stacklevel=2)
     return None if count == 1 else Mesh(np.array(local[:count]), ("poses",))
 

@@ -68,8 +68,8 @@ def test_other_gains_reuse_the_compiled_plan(sphere, compiles_during):
     states = pl.initial_states(problem, *poses, other)
     for _ in range(other.max_steps):
         states = reference(states)
-    for a, b in zip(jax.tree_util.tree_leaves(second), jax.tree_util.tree_leaves(states)):  # float64 rounding
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-7, atol=1e-7)  # (folded vs traced) over 60 steps
+    for a, b in zip(jax.tree_util.tree_leaves(second), jax.tree_util.tree_leaves(states)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9)
 
 
 def test_traced_config_plan_equals_python_loop_of_plan_step_with_the_plain_config(sphere):

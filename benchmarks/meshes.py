@@ -8,8 +8,8 @@ variant of its file (``clean``; ``slivers``: 24 zero-volume sliver pairs added; 
 slivers mesh moved 0.65 m off the origin; ``millimetre``: the slivers mesh written in mm and loaded
 with ``scale=0.001``), written as ``<shape>/<variant>/nontextured.stl`` the way dataset layouts name
 files, it loads the file as ``gpis-grasp`` does, fits the GPIS at each ``--samples`` count and
-each ``--normal-weights`` value (``[gpis] sample_normal_weight``: 0 is plain farthest-point
-sampling; 0.1, the default, samples both sides of thin walls) and measures it at 2,000 held-out surface samples (``gpis_jax.fidelity.fidelity_guard``, the same as
+each ``--normal-weights`` value (``[gpis] sample_normal_weight``: 0, the default, is plain
+farthest-point sampling; 0.1 samples both sides of thin walls) and measures it at 2,000 held-out surface samples (``gpis_jax.fidelity.fidelity_guard``, the same as
 ``gpis-grasp gpis`` and every sweep). Rows: shape, variant, samples, the object name, the loader
 path (``closed`` / ``open`` / ``visibility``) and what cleaning removed, mean and max normal error
 (deg) and distance (mm), whether the fidelity guard passed. The built-in convex shapes (sphere, box,

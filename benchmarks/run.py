@@ -1,6 +1,6 @@
 """Time to result, in one command: per hand x object x batch, what a user of ``gpis-grasp sweep`` waits for.
 
-    python -m benchmarks.run [--hands dora,allegro] [--objects teacan] [--batches 1,400] [--max-steps N]
+    python -m benchmarks.run [--hands dora,allegro] [--objects teacan] [--batches 1,400] [--max-steps N] [--config FILE]
         [--out-dir benchmarks/results] [--suffix -400] [--race | --race-only] [--race-steps 100]
         [--race-batch 400] [--race-repeats 5]
 
@@ -109,8 +109,8 @@ def measured_process(sweep_args, cache_dir: str, work: Path, label: str) -> dict
     return {"wall_s": wall, "results": json.loads((out / "results.json").read_text()), **json.loads(counts.read_text())}
 
 
-def run_case(hand: str, obj: str, batch: int, max_steps, work: Path) -> dict:
-    sweep_args = ["--hand", hand, "--object", obj, "--poses", str(batch)]
+def run_case(hand: str, obj: str, batch: int, max_steps, work: Path, config: str | None = None) -> dict:
+    sweep_args = (["--config", config] if config else []) + ["--hand", hand, "--object", obj, "--poses", str(batch)]
     if max_steps:
         sweep_args += ["--max-steps", str(max_steps)]
     cache = tempfile.mkdtemp(prefix="jax-cache-", dir=work)
@@ -245,6 +245,7 @@ def main(argv=None) -> None:
     parser.add_argument("--objects", default="teacan")
     parser.add_argument("--batches", default="1,400", help="poses per sweep, perfect squares (4000/40000: GPU)")
     parser.add_argument("--max-steps", type=int, default=None, help="override [planner] max_steps (default: config)")
+    parser.add_argument("--config", default=None, help="config of every sweep (a TOML file or shipped name; default: the defaults)")
     parser.add_argument("--out-dir", default=str(ROOT / "benchmarks" / "results"))
     parser.add_argument("--suffix", default="", help="appended to the file names, e.g. -400 (default none)")
     race = parser.add_mutually_exclusive_group()
@@ -266,15 +267,15 @@ def main(argv=None) -> None:
         for hand in parse_list(args.hands):
             for obj in parse_list(args.objects):
                 for batch in ([] if args.race_only else parse_list(args.batches, int)):
-                    rows.append(run_case(hand, obj, batch, args.max_steps, Path(work)))
+                    rows.append(run_case(hand, obj, batch, args.max_steps, Path(work), args.config))
                     print({k: (round(v, 2) if isinstance(v, float) else v) for k, v in rows[-1].items()}, flush=True)
                 if args.race or args.race_only:
                     races.append(run_race(hand, obj, args.race_steps, args.race_batch, args.race_repeats, Path(work)))
                     summary = {k: v for k, v in races[-1].items() if k != "rounds_us"}
                     print({k: (round(v, 2) if isinstance(v, float) else v) for k, v in summary.items()}, flush=True)
     settings = {"hands": args.hands, "objects": args.objects, "batches": None if args.race_only else args.batches,
-                "max_steps": args.max_steps,
-                "command": "gpis-grasp sweep --quiet (planners.cli.main), float32, default config"}
+                "max_steps": args.max_steps, "config": args.config,
+                "command": f"gpis-grasp sweep --quiet (planners.cli.main), float32, {args.config or 'default'} config"}
     extra = {}
     if races:
         settings.update(race_steps=args.race_steps, race_batch=args.race_batch, race_repeats=args.race_repeats)

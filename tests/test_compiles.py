@@ -109,6 +109,24 @@ def test_compaction_changes_no_result(sphere, monkeypatch):
     for a, b in zip(jax.tree_util.tree_leaves(compacted), jax.tree_util.tree_leaves(whole)):
         # each pose's step is vmapped, so its numbers hardly depend on the batch: ~1e-10 after 300 steps
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-8, atol=1e-9)
+    # a compaction floor of the whole batch (what a GPU's automatic floor does to a small grid) keeps one
+    # shape: the very program of compact=False, so the same numbers bit for bit and no new compile
+    floored, floored_timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, config, chunk_steps=20,
+                                      min_rows=len(grid.palm_pos))
+    assert floored_timing["buckets"] == [len(grid.palm_pos)] and floored_timing["compiles"] == 0
+    for a, b in zip(jax.tree_util.tree_leaves(floored), jax.tree_util.tree_leaves(whole)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_compaction_floor_and_bucket():
+    assert pl.compaction_floor(0, "cpu") == 1 and pl.compaction_floor(0, "gpu") == pl.ACCELERATOR_MIN_ROWS
+    assert pl.compaction_floor(0, "tpu") == pl.ACCELERATOR_MIN_ROWS and pl.compaction_floor(64, "gpu") == 64
+    assert pl.compaction_bucket(9, 400, 1, 1) == 16  # 16 * 4 <= 400: re-pack
+    assert pl.compaction_bucket(150, 400, 1, 1) is None  # 256 * 4 > 400: keep the batch
+    assert pl.compaction_bucket(9, 400, 1, 1024) is None  # the GPU floor: a 400-pose grid keeps one shape
+    assert pl.compaction_bucket(9, 65536, 1, 1024) == 1024  # a large batch still shrinks, down to the floor
+    assert pl.compaction_bucket(3, 64, 4, 1) == 4 and pl.compaction_bucket(3, 64, 4, 2) == 8  # multiples of the devices
+    assert pl.compaction_bucket(3, 64, 4, 3) == 16  # the floor rounds up to a power of two per batch
 
 
 def test_give_up_rule_stops_poses_without_progress(sphere):

@@ -1,5 +1,5 @@
-"""Whole sweeps: every built-in hand x object is NaN-free (reduced step cap), deterministic, and the
-CLI writes its files, refuses to overwrite, and fails cleanly on bad input."""
+"""Whole sweeps: every built-in hand and every paper object is NaN-free on the full grid (reduced step
+cap), deterministic, and the CLI writes its files, refuses to overwrite, and fails cleanly on bad input."""
 
 import dataclasses
 import json
@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 from gpis_jax import gpis as gp
-from gpis_jax.objects import BUILTIN_OBJECTS
 from hands.kinematics import fingertip_frames
 from hands.spec import builtin_hands
 from planners.baseline import closing_directions
@@ -39,17 +38,21 @@ def assert_finite(sweep):
     assert np.all(np.isfinite(sweep.result.quality)) and np.all(sweep.result.quality[~sweep.result.on_surface] == 0)
 
 
+# Each hand on the full 400-pose grid with one object, a different one per hand, so that every hand and
+# each of the three paper objects run on the full grid (all nine pairs took 170 s of CI time).
+FULL_GRID_PAIRS = [(hand, ("teacan", "mustard_bottle", "banana")[i % 3]) for i, hand in enumerate(builtin_hands())]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("hand", builtin_hands())
-def test_full_400_pose_sweep_every_object_is_finite(hand):
-    for obj in BUILTIN_OBJECTS:
-        sweep = run_sweep(hand, obj, FULL_GRID, progress=False, chunk_steps=25)
-        assert sweep.result.converged.shape == (400,)
-        assert_finite(sweep)
-        lower, upper = np.asarray(sweep.hand.q_lower), np.asarray(sweep.hand.q_upper)
-        assert np.all(sweep.result.q >= lower - 1e-6) and np.all(sweep.result.q <= upper + 1e-6)
-        rot = sweep.result.palm_rot
-        np.testing.assert_allclose(np.einsum("bji,bjk->bik", rot, rot), np.broadcast_to(np.eye(3), rot.shape), atol=1e-4)
+@pytest.mark.parametrize("hand,obj", FULL_GRID_PAIRS)
+def test_full_400_pose_sweep_is_finite(hand, obj):
+    sweep = run_sweep(hand, obj, FULL_GRID, progress=False, chunk_steps=25)
+    assert sweep.result.converged.shape == (400,)
+    assert_finite(sweep)
+    lower, upper = np.asarray(sweep.hand.q_lower), np.asarray(sweep.hand.q_upper)
+    assert np.all(sweep.result.q >= lower - 1e-6) and np.all(sweep.result.q <= upper + 1e-6)
+    rot = sweep.result.palm_rot
+    np.testing.assert_allclose(np.einsum("bji,bjk->bik", rot, rot), np.broadcast_to(np.eye(3), rot.shape), atol=1e-4)
 
 
 def test_same_result_twice(small_sweep):

@@ -90,6 +90,8 @@ unless named.
 
 from __future__ import annotations
 
+import time
+
 from typing import NamedTuple
 
 import jax
@@ -384,12 +386,15 @@ def static_config(config: BaselineConfig) -> BaselineConfig:
 
 
 @full_precision
-def search(problem: Problem, palm_pos, palm_rot, config: BaselineConfig, planner: PlannerConfig, chunk: int = 50, progress=None):
+def search(problem: Problem, palm_pos, palm_rot, config: BaselineConfig, planner: PlannerConfig, chunk: int = 50, progress=None,
+           timing: dict | None = None):
     """The baseline for a batch of grid palm poses (B, 3), (B, 3, 3), in chunks of ``chunk`` poses.
 
     A short last chunk is padded with copies of its last pose (dropped again), so one batch shape
     compiles. ``config.seed`` only draws the directions on the host and the mode and the other
     fields are traced (:class:`SearchInputs`, :func:`static_config`), so none of them recompiles.
+    ``timing``: a dict that receives ``compile_s`` (the first chunk's call, whole, when it compiled
+    the search; else 0) and ``run_s`` (the rest), as :func:`planners.planner.plan` counts them.
     """
     dtype = problem.gpis.centre.dtype
     inputs = search_inputs(problem.hand, config, dtype)
@@ -397,12 +402,25 @@ def search(problem: Problem, palm_pos, palm_rot, config: BaselineConfig, planner
     palm_pos, palm_rot = np.asarray(palm_pos), np.asarray(palm_rot)
     count = len(palm_pos)
     chunk = max(min(int(chunk), count), 1)
-    parts = []
+    parts, compile_s, started = [], 0.0, time.perf_counter()
     for start in range(0, count, chunk):
         rows = np.minimum(np.arange(start, start + chunk), count - 1)
+        cached, call_started = _search_batch._cache_size(), time.perf_counter()
         found = _search_batch(problem, jnp.asarray(palm_pos[rows], dtype), jnp.asarray(palm_rot[rows], dtype),
                               inputs, static, planner)
+        if _search_batch._cache_size() > cached:  # this call compiled: count it whole as compile time
+            compile_s += time.perf_counter() - call_started + _seconds_until_ready(found)
         parts.append(jax.tree_util.tree_map(lambda x: x[:min(chunk, count - start)], found))
         if progress is not None:
             progress(min(start + chunk, count), 0)
-    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *parts)
+    found = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *parts)
+    jax.block_until_ready(found)
+    if timing is not None:
+        timing.update(compile_s=compile_s, run_s=time.perf_counter() - started - compile_s)
+    return found
+
+
+def _seconds_until_ready(tree) -> float:
+    started = time.perf_counter()
+    jax.block_until_ready(tree)
+    return time.perf_counter() - started

@@ -235,13 +235,13 @@ def _plan_hand(hand, objects, config, out, *, method, mesh, chunk, scale, dtype,
 
         if method == "baseline":  # the joint-space search runs per object, on one device
             for k in members:
-                search_started = time.perf_counter()
-                grid = prepared[k].grid
-                states = baseline.search(prepared[k].problem, grid.palm_pos, grid.palm_rot, config.baseline, config.planner)
+                grid, searched = prepared[k].grid, {"iterations": 1}
+                states = baseline.search(prepared[k].problem, grid.palm_pos, grid.palm_rot, config.baseline, config.planner,
+                                         timing=searched)
                 states = jax.tree_util.tree_map(np.asarray, states)
-                seconds = time.perf_counter() - search_started
-                timing["run_s"] += seconds
-                write(k, states, {"compile_s": float("nan"), "run_s": seconds, "iterations": 1})
+                timing["run_s"] += searched["run_s"]
+                timing["compile_s"] += searched["compile_s"]
+                write(k, states, searched)
         else:
             _, group_timing = plan_rows([prepared[k].problem for k in members], object_rows([prepared[k].grid for k in members]),
                                         config.planner, mesh=mesh, chunk=chunk, progress=report,

@@ -135,11 +135,9 @@ def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, me
             bar.refresh()
 
     if method == "baseline":
-        search_started = time.perf_counter()
+        timing = {"iterations": 1}
         states = baseline.search(prepared.problem, grid.palm_pos, grid.palm_rot, config.baseline, config.planner,
-                                 progress=report)
-        jax.block_until_ready(states)
-        timing = {"compile_s": float("nan"), "run_s": time.perf_counter() - search_started, "iterations": 1}
+                                 progress=report, timing=timing)
     else:
         (states,), timing = plan_rows([prepared.problem], object_rows([grid]), config.planner, mesh=mesh, chunk=chunk,
                                       progress=report, chunk_steps=chunk_steps)

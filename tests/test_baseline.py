@@ -35,7 +35,6 @@ FIXED = BaselineConfig(approach="fixed", num_directions=32, closing_steps=20)
 SEARCH = dataclasses.replace(FIXED, approach="search", approach_steps=4)
 
 
-
 @pytest.fixture(scope="module")
 def scene():
     """dora and the box as ``run_sweep`` builds them (float32), the grid, the mesh distance, and the
@@ -46,8 +45,11 @@ def scene():
     grid = palm_grid(hand, samples.points, np.asarray(model.centre), CONFIG.grid)
     problem = make_problem(hand, model, samples.points, jnp.float32)
     poses = (grid.palm_pos, grid.palm_rot)
-    fixed = jax.block_until_ready(bl.search(problem, *poses, FIXED, CONFIG.planner))
+    first, fixed_timing = bl._search_batch._cache_size(), {}
+    fixed = jax.block_until_ready(bl.search(problem, *poses, FIXED, CONFIG.planner, timing=fixed_timing))
     compiled = bl._search_batch._cache_size()
+    if compiled > first:  # this module compiled the search (not an earlier test file): it is counted as such
+        assert fixed_timing["compile_s"] > 0.0
     searched = jax.block_until_ready(bl.search(problem, *poses, SEARCH, CONFIG.planner))
     assert bl._search_batch._cache_size() == compiled  # one compilation serves both modes
     return SimpleNamespace(hand=hand, model=model, grid=grid, problem=problem, poses=poses, source=source,
@@ -230,8 +232,10 @@ def test_seed_mode_and_other_fields_do_not_recompile(scene, compiles_during):
     states = []
     for config in (one, dataclasses.replace(one, seed=3),
                    dataclasses.replace(SEARCH, approach_steps=2, approach_depth=0.6, penetration_tol=0.004)):
-        state, count = compiles_during(bl.search, scene.problem, *scene.poses, config, CONFIG.planner)
+        timing = {}
+        state, count = compiles_during(bl.search, scene.problem, *scene.poses, config, CONFIG.planner, timing=timing)
         assert count == 0, f"{config} recompiled"
+        assert timing["compile_s"] == 0.0 and timing["run_s"] > 0.0  # nothing compiled, and it says so
         states.append(np.asarray(state.q))
     for k, q in enumerate(states):
         assert not np.array_equal(q, np.asarray(scene.searched.q)), k

@@ -57,8 +57,7 @@ class PlannerConfig:
     bisection_steps: int = 30  # bisection refinements of the ray crossing
     give_up_steps: int = 300  # no-progress give-up: a pose stops (reason "no_progress") when its convergence residual has not fallen below give_up_ratio x its best for this many steps (0: off, the paper)
     give_up_ratio: float = 0.9  # progress means the residual max(position/position_tol, normal/normal_tol_deg, surface/surface_tol) fell below this share of its best so far
-    compact_min_rows: int = 0  # batch compaction never re-packs below this many rows per device (0: automatic, one tile on the CPU, 1024 on a GPU/TPU: planners.planner.compaction_floor); changes times (results only at float rounding)
-    tile_rows: int = 0  # the batched step runs this many rows at a time (0: automatic, 8 on the CPU, the whole batch on a GPU/TPU: planners.planner.by_tiles); on the CPU a pose's plan on one device then does not depend on its batch or the compaction, bit for bit
+    compact_min_rows: int = 0  # batch compaction never re-packs below this many rows per device (0: automatic, 1 on the CPU, 1024 on a GPU/TPU: planners.planner.compaction_floor); changes times (results only at float rounding)
 
     def enabled(self, name: str) -> bool:
         """Whether the beyond-the-paper term ``name`` (one of :data:`SWITCHED_TERMS`) is on, i.e. its
@@ -89,7 +88,6 @@ class PlannerConfig:
         require(self.give_up_steps >= 0, section, "give_up_steps must be >= 0 (0: off)")
         require(0 < self.give_up_ratio <= 1, section, "give_up_ratio must be in (0, 1]")
         require(self.compact_min_rows >= 0, section, "compact_min_rows must be >= 0 (0: automatic)")
-        require(self.tile_rows >= 0, section, "tile_rows must be >= 0 (0: automatic)")
 
 
 SWITCHED_TERMS = ("collision_gain", "self_collision_gain", "attractor_spacing", "opposition_gain")

@@ -49,9 +49,8 @@ def task_jacobian(tip_normal, target_normal):
 def _cholesky_solve_unrolled(gram, rhs):
     """``gram^-1 rhs`` for a small SPD ``gram`` (m, m) by a Cholesky factorisation written in plain
     jnp ops (column by column, m static), no LAPACK custom call: on CPU the batched LAPACK call
-    queues work on XLA's shared thread pool and waits for it, which deadlocked when several forced
-    CPU devices' programs held every pool thread (measured: 4 devices on a 2-core host, a 20-object x
-    400-pose sweep hung in ``lapack_spotrf_ffi`` -> ``BlockingCounter::Wait``; with this it completes)."""
+    queues work on XLA's shared thread pool and waits for it, which deadlocks when several CPU
+    devices' programs hold every pool thread (planners/batching.py ``cpu_pool_hazard``)."""
     m = gram.shape[0]
     lower = jnp.zeros_like(gram)
     for j in range(m):  # static: one column per step

@@ -40,12 +40,12 @@ finished poses leave and the survivors are re-packed into that bucket (padded wi
 frozen pose), so each compaction cuts the work per iteration at least ``COMPACT_FACTOR`` times and at
 most ``log2(B) / log2(COMPACT_FACTOR) + 1`` loop shapes compile. Off the CPU no bucket is smaller
 than ``ACCELERATOR_MIN_ROWS`` rows per device (:func:`compaction_floor`: there a smaller batch steps
-no faster, and each new shape costs a compile), so a 400-pose grid on a GPU runs as one shape.
-On the CPU the init and the step run in 8-row tiles (:func:`by_tiles`), so compaction, the batch and
-the chunk change no result, bit for bit (tests/test_compiles.py); on a GPU they change results at
-float rounding, which a long-running float32 trajectory can amplify into another reason (measured
-before the tiles, CPU, 64-pose dora x teacan: 2 poses changed reason, the feasible set did not).
-``compact=False`` keeps one batch shape throughout.
+no faster, and each new shape costs a compile), so a 400-pose grid on a GPU runs as one shape. Each pose's trajectory does not
+depend on its batch up to float rounding (the step is vmapped, but XLA may vectorise another batch
+size differently): in float64 compacted plans equal uncompacted ones to ~1e-10 with the same reasons
+and steps (tests/test_compiles.py); in float32 a long-running pose, whose trajectory amplifies
+rounding, can end differently (measured, 64-pose dora x teacan: 2 poses changed reason, the feasible
+set did not; allegro x teacan: none changed). ``compact=False`` keeps one batch shape throughout.
 """
 
 from __future__ import annotations
@@ -75,12 +75,11 @@ REASONS = {RUNNING: "running", CONVERGED: "converged", STALLED: "stalled", MAX_S
            NUMERICAL: "numerical_failure", NO_PROGRESS: "no_progress"}
 COMPACT_FACTOR = 4  # plan() re-packs the survivors when they fit a bucket <= 1/COMPACT_FACTOR of the batch
 ACCELERATOR_MIN_ROWS = 1024  # compaction floor (rows per device) off the CPU; see compaction_floor
-CPU_TILE_ROWS = 8  # rows per tile of the batched init and step on the CPU; see by_tiles
 
 
-def compaction_floor(min_rows: int, platform: str, tile: int = 1) -> int:
+def compaction_floor(min_rows: int, platform: str) -> int:
     """The fewest rows per device a compaction packs a batch into: ``min_rows`` when > 0, else
-    automatic: one tile (``tile`` rows, :func:`tile_rows`) on the CPU, :data:`ACCELERATOR_MIN_ROWS` elsewhere.
+    automatic: 1 on the CPU, :data:`ACCELERATOR_MIN_ROWS` elsewhere.
 
     Why automatic differs: on the CPU a loop iteration costs about proportionally to the rows, so every
     compaction pays; on a GPU an iteration of up to about a thousand rows costs about the same as one
@@ -90,7 +89,7 @@ def compaction_floor(min_rows: int, platform: str, tile: int = 1) -> int:
     ``ACCELERATOR_MIN_ROWS`` rows per device."""
     if min_rows > 0:
         return int(min_rows)
-    return max(int(tile), 1) if platform == "cpu" else ACCELERATOR_MIN_ROWS
+    return 1 if platform == "cpu" else ACCELERATOR_MIN_ROWS
 
 
 def compaction_bucket(running: int, rows: int, devices: int, floor: int) -> int | None:
@@ -184,74 +183,13 @@ def select_problem(problem: Problem, k) -> Problem:
                             surface_points=problem.surface_points[k])
 
 
-def tile_rows(config: PlannerConfig) -> int:
-    """Rows per tile of the batched init and step (:func:`by_tiles`): ``config.tile_rows`` when > 0,
-    else automatic: :data:`CPU_TILE_ROWS` when the default backend is the CPU, 0 (the whole batch at
-    once) on a GPU/TPU."""
-    if config.tile_rows > 0:
-        return int(config.tile_rows)
-    return CPU_TILE_ROWS if jax.default_backend() == "cpu" else 0
-
-
-def by_tiles(batched, tile: int):
-    """``batched`` (a function of arrays with a leading row axis B, row i of the output depending only
-    on row i of the inputs, e.g. a ``vmap``) applied ``tile`` rows at a time in a loop (0:
-    all B at once). The rows are padded to a multiple of ``tile`` with copies of row 0 (dropped again).
-
-    Why: XLA compiles a vmapped step differently for different batch sizes (vector widths, loop
-    tails, fusion), so a row's float rounding, and through the planner's sensitive trajectories its
-    result, depended on how many rows it ran with (measured: 1 vs 4 forced CPU devices, 20 objects x
-    400 poses, float32: 21 % of the poses ended with another reason). One compiled tile shape makes a
-    pose's plan on one device independent of its batch, the compaction buckets and the chunk, bit for
-    bit: measured on this project's 2-core CPU (AVX-512) with 8-row tiles, dora x teacan, float32,
-    batches of 1, 5, 16, 37 and 144 poses, compacted or not, rows permuted within a batch
-    (tests/test_compiles.py checks it in CI). 16-row tiles were NOT invariant to a row's place in
-    its tile there, so the tile is 8 rows; on another CPU, run that test. Not covered: one device
-    against several. With 2 and 4 forced CPU devices the plans agree bit for bit, but the SPMD
-    program of several devices compiles otherwise than the one-device program (9e-8 rad apart after
-    one float32 step), and sensitive trajectories amplify that. The CPU runs the tiles one after
-    another, 8 % slower than one wide batch (400-pose dora x teacan: 30.9 vs 28.5 s); a GPU would
-    serialise them, so it runs the whole batch at once (its results depend on the batch at float
-    rounding)."""
-    if tile <= 0:
-        return batched
-
-    def run(*args):
-        rows = jax.tree_util.tree_leaves(args)[0].shape[0]
-        count = -(-rows // tile)
-
-        def split(x):
-            if count * tile != rows:
-                x = jnp.concatenate([x, jnp.broadcast_to(x[:1], (count * tile - rows,) + x.shape[1:])])
-            return x.reshape((count, tile) + x.shape[1:])
-
-        stacked = jax.tree_util.tree_map(split, args)
-        shapes = jax.eval_shape(batched, *jax.tree_util.tree_map(lambda x: x[0], stacked))
-        empty = jax.tree_util.tree_map(lambda a: jnp.zeros((count,) + a.shape, a.dtype), shapes)
-
-        def one_tile(i, out):
-            tile_args = jax.tree_util.tree_map(lambda x: jax.lax.dynamic_index_in_dim(x, i, keepdims=False), stacked)
-            done = batched(*tile_args)
-            return jax.tree_util.tree_map(lambda o, d: jax.lax.dynamic_update_index_in_dim(o, d, i, 0), out, done)
-
-        # a trip count XLA cannot see, so that it never unrolls or inlines the loop: the tile body is
-        # then one computation, compiled alike whatever the number of tiles
-        trips = jax.lax.optimization_barrier(jnp.asarray(count, jnp.int32))
-        out = jax.lax.fori_loop(0, trips, one_tile, empty)
-        return jax.tree_util.tree_map(lambda x: x.reshape((count * tile,) + x.shape[2:])[:rows], out)
-
-    return run
-
-
-def _per_pose(function, problem: Problem, object_index, tile: int = 0):
-    """``vmap`` of ``function(pose_args..., one_object_problem)`` over a batch, ``tile`` rows at a time
-    (:func:`by_tiles`): the same problem for every pose, or pose i's object ``object_index[i]`` of a
-    stacked problem (gathered inside the vmapped function, so only the GPIS arrays a step reads are
-    gathered, never a copy per pose)."""
+def _per_pose(function, problem: Problem, object_index):
+    """``vmap`` of ``function(pose_args..., one_object_problem)`` over a batch: the same problem for
+    every pose, or pose i's object ``object_index[i]`` of a stacked problem (gathered inside the
+    vmapped function, so only the GPIS arrays a step reads are gathered, never a copy per pose)."""
     if object_index is None:
-        return by_tiles(jax.vmap(lambda *args: function(*args, problem)), tile)
-    batched = by_tiles(jax.vmap(lambda k, *one: function(*one, select_problem(problem, k))), tile)
-    return lambda *args: batched(object_index, *args)
+        return jax.vmap(lambda *args: function(*args, problem))
+    return lambda *args: jax.vmap(lambda k, *one: function(*one, select_problem(problem, k)))(object_index, *args)
 
 
 def fingertip_width(spheres: SelfCollisionSpheres, hand):
@@ -379,7 +317,7 @@ def advance(states: PlannerState, problem: Problem, config: PlannerConfig, num_s
     object ``object_index[i]``. Returns ``(states, iterations)``: the loop iterations actually run
     (each steps all B poses).
     """
-    batched_step = _per_pose(lambda s, one: plan_step(s, one, config)[0], problem, object_index, tile_rows(config))
+    batched_step = _per_pose(lambda s, one: plan_step(s, one, config)[0], problem, object_index)
 
     def keep_going(carry):
         states, i = carry
@@ -399,8 +337,7 @@ def trace(state: PlannerState, problem: Problem, config: PlannerConfig, num_step
 
 
 def _init_batch_fn(problem, palm_pos, palm_rot, q, config, object_index=None):
-    return _per_pose(lambda p, r, qq, one: init_state(one, p, r, qq, config), problem, object_index,
-                     tile_rows(config))(palm_pos, palm_rot, q)
+    return _per_pose(lambda p, r, qq, one: init_state(one, p, r, qq, config), problem, object_index)(palm_pos, palm_rot, q)
 
 
 # Module-level jits; the config is a traced pytree argument (its gains are leaves), only the loop
@@ -572,7 +509,7 @@ def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, pr
         raise OptionError(f"chunk_steps must be >= 1, got {chunk_steps}")
     devices = 1 if mesh is None else int(mesh.devices.size)
     platform = jax.default_backend() if mesh is None else mesh.devices.flat[0].platform
-    floor = compaction_floor(config.compact_min_rows if min_rows is None else int(min_rows), platform, tile_rows(config))
+    floor = compaction_floor(config.compact_min_rows if min_rows is None else int(min_rows), platform)
     started, cached = time.perf_counter(), _init_batch._cache_size()
     total = int(np.shape(palm_pos)[0])
     pad = -total % devices  # finished copies of pose 0 fill the batch up to a multiple of the devices

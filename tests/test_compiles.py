@@ -15,10 +15,9 @@ from gpis_jax import gpis as gp
 from gpis_jax.objects import load_object, sample_surface
 from hands.kinematics import load_hand
 from planners import planner as pl
-from planners.config import Config, GridConfig, PlannerConfig, QualityConfig, planner_config_leaves
+from planners.config import GridConfig, PlannerConfig, QualityConfig, planner_config_leaves
 from planners.grid import palm_grid
 from planners.quality import _epsilon_batch, epsilon_batch
-from planners.sweep import prepare_sweep
 
 
 
@@ -65,15 +64,12 @@ def test_other_gains_reuse_the_compiled_plan(sphere, compiles_during):
     assert count == 0 and timing["compiles"] == 0 and timing["compile_s"] == 0.0
     assert not np.allclose(np.asarray(first.q), np.asarray(second.q))  # the new gains did act
     # and a traced step with the other gains equals the step with them as constants
-    # (stepped in the same tiles as the plan, pl.by_tiles, so that only traced-vs-constant is compared)
-    reference = jax.jit(pl.by_tiles(jax.vmap(lambda x: pl.plan_step(x, problem, other)[0]), pl.tile_rows(other)))
+    reference = jax.jit(lambda s: jax.vmap(lambda x: pl.plan_step(x, problem, other)[0])(s))
     states = pl.initial_states(problem, *poses, other)
     for _ in range(other.max_steps):
         states = reference(states)
     for a, b in zip(jax.tree_util.tree_leaves(second), jax.tree_util.tree_leaves(states)):
-        # float64 rounding only (constants fold, a loop body fuses otherwise: measured 1.4e-9); a gain that
-        # did not reach the step would differ by ~1e-3
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-8, atol=1e-8)
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9)
 
 
 def test_traced_config_plan_equals_python_loop_of_plan_step_with_the_plain_config(sphere):
@@ -108,9 +104,11 @@ def test_compaction_changes_no_result(sphere, monkeypatch):
     whole, whole_timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, config, chunk_steps=20, compact=False)
     assert len(timing["buckets"]) > 1 and timing["buckets"][-1] < len(grid.palm_pos)  # it did compact
     assert whole_timing["buckets"] == [len(grid.palm_pos)] and timing["pose_steps"] < whole_timing["pose_steps"]
+    np.testing.assert_array_equal(np.asarray(compacted.reason), np.asarray(whole.reason))
+    np.testing.assert_array_equal(np.asarray(compacted.steps), np.asarray(whole.steps))
     for a, b in zip(jax.tree_util.tree_leaves(compacted), jax.tree_util.tree_leaves(whole)):
-        # the CPU steps 8-row tiles (pl.by_tiles), so a pose's numbers do not depend on its batch at all
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        # each pose's step is vmapped, so its numbers hardly depend on the batch: ~1e-10 after 300 steps
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-8, atol=1e-9)
     # a compaction floor of the whole batch (what a GPU's automatic floor does to a small grid) keeps one
     # shape: the very program of compact=False, so the same numbers bit for bit and no new compile
     floored, floored_timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, config, chunk_steps=20,
@@ -178,19 +176,3 @@ def test_importing_the_library_leaves_the_compile_cache_off():
     env = {k: v for k, v in __import__("os").environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
     assert out.stdout.strip().splitlines()[-1] == "None"
-
-
-def test_a_pose_plans_the_same_bit_for_bit_in_any_batch_in_float32():
-    """dora x teacan in float32 (as users run it), whose trajectories amplify rounding: a pose planned
-    alone, among a few, in a permuted batch or in the compacted whole grid ends exactly the same."""
-    config = Config(grid=GridConfig(num_azimuth=6, num_polar=6))
-    prepared = prepare_sweep("dora", "teacan", config)
-    problem, grid = prepared.problem, prepared.grid
-    planner = PlannerConfig(max_steps=150, give_up_steps=60)
-    whole, timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, planner, chunk_steps=25)
-    assert len(timing["buckets"]) > 1  # it compacted
-    order = np.random.default_rng(0).permutation(len(grid.palm_pos))[:11]
-    for rows in (order[:1], order[:5], order):
-        part, _ = pl.plan(problem, grid.palm_pos[rows], grid.palm_rot[rows], planner, chunk_steps=25)
-        for name, a, b in zip(part._fields, part, whole):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[rows], err_msg=f"{name}, {len(rows)} poses")

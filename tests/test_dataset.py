@@ -2,10 +2,8 @@
 
 The sharding tests run in a fresh interpreter with 4 forced CPU devices
 (``XLA_FLAGS=--xla_force_host_platform_device_count=4``, which must be set before JAX starts) and
-float64; the objects are spheres, whose plans do not amplify float rounding, so a pose planned on
-another device must end the same way. (Batches and compaction do not change a CPU plan at all,
-planners/planner.py ``by_tiles``; one device against several does at float rounding: the SPMD program
-compiles otherwise, measured 9e-8 rad in float32 after one step.)
+float64; the objects are spheres, whose plans do not amplify float rounding (planners/batching.py
+docstring), so a pose planned in another batch or on another device must end the same way.
 """
 
 import json
@@ -87,8 +85,8 @@ def _arrays(directory: Path) -> dict:
 
 def _assert_same_plans(one: dict, other: dict, where: str) -> None:
     """The same outcome pose for pose; the numbers equal up to rounding that 60 planning steps amplify
-    (measured ~1e-3 rad at most on these spheres: one device and several compile the step otherwise,
-    see planners/batching.py); a pose mixed up with another differs by orders more."""
+    (measured ~1e-3 rad at most on these spheres: batch sizes vectorise differently, see
+    planners/batching.py); a pose mixed up with another differs by orders more."""
     for field in ("reason", "steps", "feasible", "converged"):
         np.testing.assert_array_equal(one[field], other[field], err_msg=f"{where} {field}")
     for field in ("q", "palm_pos", "palm_rot", "attractors", "quality"):
@@ -205,3 +203,15 @@ def test_dataset_refuses_existing_results_before_planning(tmp_path, capsys):
     code = main(["sweep", "--hand", "dora", "--object", "sphere", "--object", "box", "--devices", "3",
                  "--out", str(tmp_path / "o3")])
     assert code == 2 and "local device" in capsys.readouterr().err
+
+
+
+def test_as_many_cpu_devices_as_cores_are_warned_about():
+    """The deadlock hazard of forced CPU devices (planners/batching.py): warned from as many devices
+    as cores, never for GPUs or a single device."""
+    from planners.batching import cpu_pool_hazard
+
+    assert "deadlock" in cpu_pool_hazard(4, "cpu", cores=2) and "--devices 1" in cpu_pool_hazard(4, "cpu", cores=2)
+    assert "--devices 3" in cpu_pool_hazard(4, "cpu", cores=4)
+    assert cpu_pool_hazard(4, "cpu", cores=16) is None
+    assert cpu_pool_hazard(8, "gpu", cores=2) is None and cpu_pool_hazard(1, "cpu", cores=1) is None

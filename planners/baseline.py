@@ -409,7 +409,8 @@ def search(problem: Problem, palm_pos, palm_rot, config: BaselineConfig, planner
         found = _search_batch(problem, jnp.asarray(palm_pos[rows], dtype), jnp.asarray(palm_rot[rows], dtype),
                               inputs, static, planner)
         if _search_batch._cache_size() > cached:  # this call compiled: count it whole as compile time
-            compile_s += time.perf_counter() - call_started + _seconds_until_ready(found)
+            jax.block_until_ready(found)
+            compile_s += time.perf_counter() - call_started
         parts.append(jax.tree_util.tree_map(lambda x: x[:min(chunk, count - start)], found))
         if progress is not None:
             progress(min(start + chunk, count), 0)
@@ -418,9 +419,3 @@ def search(problem: Problem, palm_pos, palm_rot, config: BaselineConfig, planner
     if timing is not None:
         timing.update(compile_s=compile_s, run_s=time.perf_counter() - started - compile_s)
     return found
-
-
-def _seconds_until_ready(tree) -> float:
-    started = time.perf_counter()
-    jax.block_until_ready(tree)
-    return time.perf_counter() - started

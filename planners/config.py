@@ -135,10 +135,12 @@ class GridConfig:
     up: str = "narrow"  # palm up axis (the fingers' direction): "polar" (the paper: along e_phi) or "narrow" (across the object's narrowest extent seen from the palm)
     roll: float = 0.0  # extra rotation of the palm about its approach axis (rad)
     standoff_margin: float = 0.0  # added to the reach rule's palm distance (m)
+    attempts: int = 4  # starts per grid point, the palm turned by 360/attempts deg steps about its approach axis; the best grasp is kept (1: the paper)
 
     def validate(self, section: str = "grid") -> None:
         require(self.num_azimuth >= 1 and self.num_polar >= 1, section, "num_azimuth and num_polar must be >= 1")
         require(self.up in ("polar", "narrow"), section, f"up must be 'polar' or 'narrow', got {self.up!r}")
+        require(self.attempts >= 1, section, f"attempts must be >= 1, got {self.attempts}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -317,7 +319,7 @@ def apply_overrides(config: Config, *, poses: int | None = None, max_steps: int 
 PAPER_METHOD = dict(collision_gain=0.0, self_collision_gain=0.0, attractor_spacing=0.0, opposition_gain=0.0, give_up_steps=0,
                     attractor_init="centre", palm_target="centre")
 """The ``[planner]`` switches that turn the improvements off: the paper's method (``configs/paper.toml``)."""
-PAPER_GRID = dict(up="polar")
+PAPER_GRID = dict(up="polar", attempts=1)
 """The ``[grid]`` switches of the paper's method: the palm's up axis along e_phi (Sec. IV-B)."""
 PAPER_BASELINE = dict(approach="fixed", num_directions=64)
 """The ``[baseline]`` of the paper's method: the palm fixed at the grid pose (Sec. IV-C), as before the search."""

@@ -209,7 +209,8 @@ def _plan_hand(hand, objects, config, out, *, method, mesh, chunk, scale, dtype,
     for k, item in enumerate(prepared):
         groups.setdefault((np.shape(item.problem.surface_points), jnp.result_type(item.problem.surface_points).name), []).append(k)
     bar = None
-    total = sum(len(item.grid.palm_pos) for item in prepared)
+    starts = [item.grid if method == "baseline" else item.starts for item in prepared]  # the baseline: the grid itself
+    total = sum(len(item.palm_pos) for item in starts)
     if progress:
         from tqdm.auto import tqdm
 
@@ -243,13 +244,13 @@ def _plan_hand(hand, objects, config, out, *, method, mesh, chunk, scale, dtype,
                 timing["compile_s"] += searched["compile_s"]
                 write(k, states, searched)
         else:
-            _, group_timing = plan_rows([prepared[k].problem for k in members], object_rows([prepared[k].grid for k in members]),
+            _, group_timing = plan_rows([prepared[k].problem for k in members], object_rows([starts[k] for k in members]),
                                         config.planner, mesh=mesh, chunk=chunk, progress=report,
                                         on_object=lambda j, states, t, members=members: write(members[j], states, t))
             for key in ("run_s", "compile_s", "batches"):
                 timing[key] += group_timing[key]
             timing["chunk"] = group_timing["chunk"]
-        done_before[0] += sum(len(prepared[k].grid.palm_pos) for k in members)
+        done_before[0] += sum(len(starts[k].palm_pos) for k in members)
     if bar is not None:
         bar.close()
     timing["wall_s"] = time.perf_counter() - started
@@ -373,14 +374,14 @@ def _quaternion_wxyz(rotation: np.ndarray) -> np.ndarray:
     return quats * np.where(quats[:, :1] < 0, -1.0, 1.0)
 
 
-CSV_COLUMNS = ("hand", "object", "pose", *LEVELS, "reason", "steps", "quality", "penetration_m", "self_penetration_m",
+CSV_COLUMNS = ("hand", "object", "pose", *LEVELS, "reason", "steps", "attempt", "quality", "penetration_m", "self_penetration_m",
                "palm_x", "palm_y", "palm_z", "palm_qw", "palm_qx", "palm_qy", "palm_qz", "q", "contacts", "contact_normals")
 
 
 def grasps_csv(out_dir, summary: dict) -> bytes:
     """``grasps.csv``: one row per pose of every pair in the summary (world frame, metres, radians;
     ``q`` the joints in the hand's order, ``contacts``/``contact_normals`` the fingertips' x y z in
-    finger order, each a space-separated list)."""
+    finger order, each a space-separated list; ``attempt`` the start kept, ``[grid] attempts``)."""
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(CSV_COLUMNS)
@@ -390,7 +391,8 @@ def grasps_csv(out_dir, summary: dict) -> bytes:
             quats = _quaternion_wxyz(a["palm_rot"])
             for i in range(len(a["feasible"])):
                 writer.writerow([pair["hand"], pair["object"], i, *(int(a[level][i]) for level in LEVELS),
-                                 names[int(a["reason"][i])], int(a["steps"][i]), f"{a['quality'][i]:.6g}",
+                                 names[int(a["reason"][i])], int(a["steps"][i]),
+                                 int(a["attempt"][i]) if "attempt" in a else 0, f"{a['quality'][i]:.6g}",
                                  f"{a['penetration'][i]:.6g}", f"{a['self_penetration'][i]:.6g}",
                                  *(f"{x:.6g}" for x in a["palm_pos"][i]), *(f"{x:.6g}" for x in quats[i]),
                                  " ".join(f"{x:.6g}" for x in a["q"][i]),

@@ -18,6 +18,13 @@ direction the fingers extend in) maps to, by ``[grid] up``:
   ill-defined and ``e_phi`` is kept.
 ``roll`` turns the palm further about its approach axis.
 
+Attempts (beyond the paper; ``[grid] attempts``, 1 in ``configs/paper.toml``): the planner starts
+from every grid point ``attempts`` times, the palm turned by ``2 pi k / attempts`` (k = 0, 1, ...)
+about its approach axis (:func:`attempt_starts`; 4 by default: the grid pose, turned a quarter, half
+(which swaps the sides the thumb and the fingers close from) and three quarters round). The palm position,
+and so the reach rule below, is the same for every attempt; ``planners.result.best_attempts``
+keeps one grasp per grid point.
+
 Distance (the paper: "the closing fingers can just reach the object"; its rule is not given).
 Ours: with the fingers in the natural posture q*, let ``d_tip`` be the largest distance of a
 fingertip in front of the palm along the approach axis, and ``h(u) = max_j (p_j - c) . u`` the
@@ -72,6 +79,11 @@ def narrow_up(surface_points, centre, direction, polar_up):
     return np.asarray(ups)
 
 
+def attempt_rolls(attempts: int) -> np.ndarray:
+    """(attempts,) rad: the turn of each attempt about the palm's approach axis, ``2 pi k / attempts``."""
+    return 2.0 * np.pi * np.arange(int(attempts)) / int(attempts)
+
+
 class PalmGrid(NamedTuple):
     """Initial palm poses, world frame: palm_pos (B, 3) m, palm_rot (B, 3, 3), azimuth/polar (B,) rad,
     radius (B,) m (palm distance from the centre)."""
@@ -118,3 +130,18 @@ def palm_grid(hand, surface_points, centre, config: GridConfig = GridConfig()) -
     palm_rot = np.asarray(_orientations(jnp.asarray(direction, approach_palm.dtype), jnp.asarray(up, approach_palm.dtype),
                                         approach_palm, up_palm, roll))
     return PalmGrid(palm_pos=palm_pos, palm_rot=palm_rot, azimuth=azimuth, polar=polar, radius=radius)
+
+
+@full_precision
+def attempt_starts(hand, grid: PalmGrid, attempts: int) -> PalmGrid:
+    """The planner's start poses: the grid repeated ``attempts`` times, attempt-major (row
+    ``k * B + i`` is grid pose i turned by :func:`attempt_rolls` ``[k]`` about the palm's own approach
+    axis; the palm positions and grid angles repeat). ``attempts = 1`` returns ``grid`` itself."""
+    if attempts == 1:
+        return grid
+    approach_palm = np.asarray(hand.approach_axis, float)
+    turns = np.stack([np.asarray(so3_exp(jnp.asarray(approach_palm * roll))) for roll in attempt_rolls(attempts)])
+    palm_rot = np.einsum("bij,kjl->kbil", np.asarray(grid.palm_rot), turns).astype(np.asarray(grid.palm_rot).dtype)
+    repeat = lambda values: np.tile(np.asarray(values), (attempts,) + (1,) * (np.ndim(values) - 1))  # noqa: E731
+    return PalmGrid(palm_pos=repeat(grid.palm_pos), palm_rot=palm_rot.reshape((-1, 3, 3)), azimuth=repeat(grid.azimuth),
+                    polar=repeat(grid.polar), radius=repeat(grid.radius))

@@ -18,6 +18,12 @@ Levels (each a per-pose flag of the FINAL configuration; ``[evaluation]`` holds 
   can take. It does NOT require ``converged``: the 10-degree normal alignment is the planner's stopping
   test, not a property a grasp needs, so the baseline and the planner are judged alike.
 
+Attempts (``[grid] attempts``, :func:`planners.grid.attempt_starts`): when the planner started
+several times from each grid point, :func:`best_attempts` keeps one grasp per point: the feasible
+attempt of the largest epsilon; else the first converged one; else the first. So a point counts as
+feasible (or converged) when any of its attempts is; ``attempt`` records which was kept and
+``attempt_feasible`` every attempt's flag, and ``results.json`` reports each attempt's feasible rate.
+
 Rates (:func:`result_rates`): ``converged_rate`` and ``feasible_rate`` are shares of all poses;
 ``collision_free_rate``, ``self_collision_free_rate`` and ``force_closure_rate`` are shares of all poses
 that are converged AND pass that test (the contacts of an unconverged plan mean little).
@@ -54,7 +60,9 @@ class GraspResult(NamedTuple):
     (the fingertips), contact_normals (B,n,3) (outward GPIS normals there), attractors (B,n,3) m,
     contact_variance (B,n) (Eq. 6 at the attractors, clamped), variance_negative (B,n), penetration
     (B,) m (deepest link point inside the object, 0 when outside), self_penetration (B,) m (deepest
-    link-link overlap), within_limits (B,), quality (B,) Ferrari-Canny epsilon (0 unless on_surface)."""
+    link-link overlap), within_limits (B,), quality (B,) Ferrari-Canny epsilon (0 unless on_surface);
+    attempt (B,) int: the attempt kept (module docstring; 0 with one attempt), attempt_feasible (B, A)
+    bool: the feasible flag of each of the A attempts."""
 
     palm_pos: np.ndarray
     palm_rot: np.ndarray
@@ -78,6 +86,8 @@ class GraspResult(NamedTuple):
     self_penetration: np.ndarray
     within_limits: np.ndarray
     quality: np.ndarray
+    attempt: np.ndarray
+    attempt_feasible: np.ndarray
 
 
 def _evaluate_one(problem: Problem, state: PlannerState):
@@ -129,15 +139,38 @@ def summarize(problem: Problem, states: PlannerState, config: Config = Config(),
     collision_free = penetration < tol
     self_collision_free = np.asarray(self_penetration) < tol
     force_closure = quality > 0
+    feasible = on_surface & collision_free & self_collision_free & force_closure
     return GraspResult(
         palm_pos=states.palm_pos, palm_rot=states.palm_rot, q=states.q, converged=converged,
         on_surface=on_surface, collision_free=collision_free, self_collision_free=self_collision_free,
-        force_closure=force_closure, feasible=on_surface & collision_free & self_collision_free & force_closure,
+        force_closure=force_closure, feasible=feasible,
         reason=states.reason, steps=states.steps, position_error=states.position_error,
         normal_error_deg=np.degrees(states.normal_error), contact_points=tips, contact_normals=tip_normals,
         attractors=states.attractors, contact_variance=variance, variance_negative=negative,
         penetration=penetration, self_penetration=np.asarray(self_penetration), within_limits=within, quality=quality,
+        attempt=np.zeros(len(converged), np.int32), attempt_feasible=feasible[:, None],
     )
+
+
+def best_attempts(result: GraspResult, attempts: int) -> GraspResult:
+    """One grasp per grid point from a result of ``attempts`` starts per point, attempt-major
+    (row ``k * B + i``: attempt k of point i; :func:`planners.grid.attempt_starts`): per point the
+    feasible attempt of the largest quality, else the first converged attempt, else attempt 0
+    (module docstring). Returns a :class:`GraspResult` of B rows."""
+    if attempts == 1:
+        return result
+    rows = len(result.feasible)
+    if rows % attempts:
+        raise ValueError(f"best_attempts: {rows} rows are not {attempts} attempts of the same grid")
+    points = rows // attempts
+    by_point = lambda values: np.asarray(values).reshape((attempts, points) + np.shape(values)[1:])  # noqa: E731
+    feasible, converged, quality = by_point(result.feasible), by_point(result.converged), by_point(result.quality)
+    rank = np.where(feasible, 2.0 + quality, np.where(converged, 1.0, 0.0))  # feasible > converged > neither
+    attempt = np.argmax(rank, axis=0)  # the first of equal ranks: attempt 0 when none is feasible or converged
+    chosen = attempt * points + np.arange(points)
+    kept = result._replace(attempt=attempt.astype(np.int32), attempt_feasible=feasible.T)
+    return GraspResult(*[value if name in ("attempt", "attempt_feasible") else np.asarray(value)[chosen]
+                         for name, value in kept._asdict().items()])
 
 
 def _statistics(values: np.ndarray) -> dict:
@@ -174,6 +207,9 @@ def result_rates(result: GraspResult) -> dict:
         "penetration_median_converged_m": _median(result.penetration[converged]),
         "penetration_median_feasible_m": _median(result.penetration[feasible]),
         "self_penetration_median_converged_m": _median(result.self_penetration[converged]),
+        "attempts": int(result.attempt_feasible.shape[1]),
+        "feasible_rate_by_attempt": [float(rate) for rate in result.attempt_feasible.mean(axis=0)],
+        "kept_attempt_counts": np.bincount(result.attempt, minlength=result.attempt_feasible.shape[1]).tolist(),
     }
     return rates
 
@@ -185,11 +221,12 @@ def results_document(result: GraspResult, *, hand, object_name: str, object_sour
                      scale: float | None = None) -> dict:
     """The ``results.json`` schema: what was planned, how it went, how long it took, with what config.
 
-    ``timing``: ``wall_s_total``, ``run_s`` (planning without compile), ``compile_s``, ``iterations``.
+    ``timing``: ``wall_s_total``, ``run_s`` (planning without compile), ``compile_s``, ``iterations``,
+    optionally ``rows`` (the starts planned, every attempt of every grid pose; default: the grid poses).
     ``fidelity``: the GPIS's errors at held-out surface samples and the guard's verdict
     (:func:`gpis_jax.fidelity.fidelity_guard`), written as ``gpis_fidelity`` (null if not measured).
     """
-    batch = len(result.converged)
+    batch = int(timing.get("rows", len(result.converged)))  # rows planned: every attempt of every grid pose
     iterations = max(timing["iterations"], 1)
     return {
         "hand": {"name": hand.name, "dof": int(hand.dof), "fingers": list(hand.finger_names)},
@@ -206,6 +243,7 @@ def results_document(result: GraspResult, *, hand, object_name: str, object_sour
             "wall_s_plan_without_compile": timing["run_s"],
             "compile_s": timing["compile_s"],
             "loop_iterations": timing["iterations"],
+            "rows_planned": batch,
             "us_per_loop_iteration": timing["run_s"] * 1e6 / iterations,
             "us_per_pose_step_amortised": timing["run_s"] * 1e6 / (iterations * batch),
         },

@@ -31,9 +31,9 @@ from hands.kinematics import load_hand
 from . import baseline
 from .batching import device_mesh, object_rows, plan_rows
 from .config import Config
-from .grid import PalmGrid, palm_grid
+from .grid import PalmGrid, attempt_starts, palm_grid
 from .planner import make_problem
-from .result import GraspResult, result_arrays, results_document, summarize, torque_scale
+from .result import GraspResult, best_attempts, result_arrays, results_document, summarize, torque_scale
 
 SWEEP_FILES = ("results.json", "grasps.npz", "success_map.png")
 METHODS = ("attractor", "baseline")
@@ -61,7 +61,9 @@ def device_description() -> str:
 
 class Prepared(NamedTuple):
     """One (hand, object) ready to plan: the fitted GPIS and its reports, the object's source, the
-    palm grid, the planning problem, and when preparing started (``time.perf_counter``)."""
+    palm grid, the planner's start poses (``starts``: the grid's ``[grid] attempts`` starts per point,
+    :func:`planners.grid.attempt_starts`), the planning problem, and when preparing started
+    (``time.perf_counter``)."""
 
     model: gp.GPIS
     fit_report: gp.FitReport
@@ -69,6 +71,7 @@ class Prepared(NamedTuple):
     samples: object
     source: object
     grid: PalmGrid
+    starts: PalmGrid
     problem: object
     started: float
 
@@ -84,23 +87,32 @@ def prepare_sweep(hand, object_spec: str, config: Config = Config(), *, scale: f
     hand = load_hand(hand) if isinstance(hand, str) else hand
     grid = palm_grid(hand, samples.points, np.asarray(model.centre), config.grid)
     problem = make_problem(hand, model, samples.points, dtype)
-    return Prepared(model, fit_report, fidelity, samples, source, grid, problem, started)
+    starts = attempt_starts(hand, grid, config.grid.attempts)
+    return Prepared(model, fit_report, fidelity, samples, source, grid, starts, problem, started)
 
 
 def finish_sweep(prepared: Prepared, states, timing: dict, config: Config, *, method: str, object_spec: str,
                  scale: float | None = None, dtype=jnp.float32) -> Sweep:
-    """Judge the final states of one object's poses (``summarize``) and build its ``results.json``."""
-    problem, source = prepared.problem, prepared.source
+    """Judge the final states of one object's poses (``summarize``) and build its ``results.json``.
+
+    ``states``: one per grid pose, or one per start of ``prepared.starts`` (several attempts per grid
+    pose: the best is kept, :func:`planners.result.best_attempts`, and the sweep's grid then holds
+    the kept attempt's start rotation)."""
+    problem, source, grid = prepared.problem, prepared.source, prepared.grid
     mesh_distance = MeshDistance(source.mesh, name=source.name) if source.mesh is not None else None
-    result = summarize(problem, states, config, mesh_distance=mesh_distance)
-    timing = dict(timing, wall_s_total=time.perf_counter() - prepared.started)
+    rows, points = len(np.asarray(states.done)), len(grid.palm_pos)
+    attempts = rows // points
+    result = best_attempts(summarize(problem, states, config, mesh_distance=mesh_distance), attempts)
+    if attempts > 1:
+        grid = grid._replace(palm_rot=prepared.starts.palm_rot[result.attempt * points + np.arange(points)])
+    timing = dict(timing, wall_s_total=time.perf_counter() - prepared.started, rows=rows)
     summary = results_document(
         result, hand=problem.hand, object_name=source.name, object_source=source.source, method=method,
         fit_report=prepared.fit_report, torque_scale_m=torque_scale(problem.surface_points, problem.gpis.centre),
         timing=timing, device=device_description(), dtype=jnp.dtype(dtype).name, config=config,
         penetration_source="mesh" if mesh_distance is not None else "gpis", fidelity=prepared.fidelity,
         object_spec=str(object_spec), scale=scale)
-    return Sweep(summary=summary, result=result, grid=prepared.grid, gpis=prepared.model, hand=problem.hand,
+    return Sweep(summary=summary, result=result, grid=grid, gpis=prepared.model, hand=problem.hand,
                  surface_points=np.asarray(prepared.samples.points))
 
 
@@ -122,11 +134,13 @@ def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, me
     mesh = device_mesh(devices)
     prepared = prepare_sweep(hand_spec, object_spec, config, scale=scale, name=name, dtype=dtype)
     grid = prepared.grid
+    starts = grid if method == "baseline" else prepared.starts  # the baseline searches from the grid itself
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(grid.palm_pos), desc=f"{prepared.problem.hand.name} x {prepared.source.name}", unit="pose")
+        bar = tqdm(total=len(starts.palm_pos), desc=f"{prepared.problem.hand.name} x {prepared.source.name}",
+                   unit="start" if starts is not grid else "pose")
 
     def report(done, iterations):
         if bar is not None:
@@ -139,7 +153,7 @@ def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, me
         states = baseline.search(prepared.problem, grid.palm_pos, grid.palm_rot, config.baseline, config.planner,
                                  progress=report, timing=timing)
     else:
-        (states,), timing = plan_rows([prepared.problem], object_rows([grid]), config.planner, mesh=mesh, chunk=chunk,
+        (states,), timing = plan_rows([prepared.problem], object_rows([starts]), config.planner, mesh=mesh, chunk=chunk,
                                       progress=report, chunk_steps=chunk_steps)
         timing.pop("per_object")
     if bar is not None:

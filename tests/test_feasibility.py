@@ -17,7 +17,7 @@ from planners.config import Config, GridConfig, PlannerConfig, apply_overrides, 
 from planners.grid import palm_grid
 from planners.planner import initial_states, make_problem, plan_step
 from planners.quality import epsilon_batch
-from planners.result import LEVELS, summarize
+from planners.result import LEVELS, GraspResult, best_attempts, result_rates, summarize
 from planners.sweep import run_sweep
 
 PAPER = load_config(shipped_config("paper"))
@@ -166,6 +166,58 @@ def test_levels_are_consistent_on_a_small_sweep(config_name):
     assert summary["feasible_rate"] == pytest.approx(result.feasible.mean())
     assert result.converged.any(), "the sphere should be graspable from some of 9 poses"
     assert np.all(result.on_surface[result.converged]), "a converged plan has its fingertips on the surface"
+    attempts = config.grid.attempts
+    assert result.attempt_feasible.shape == (9, attempts) and summary["attempts"] == attempts
+    np.testing.assert_array_equal(result.feasible, result.attempt_feasible.any(axis=1))  # a point: any attempt
+    assert np.all((result.attempt >= 0) & (result.attempt < attempts))
+    assert np.all(result.attempt_feasible[np.arange(9), result.attempt] == result.feasible)  # the kept one is feasible
+    assert summary["timing"]["rows_planned"] == 9 * attempts
+
+
+def _made_result(feasible, converged, quality):
+    """A hand-made :class:`GraspResult` of len(feasible) rows (only the flags, quality and palm_pos matter)."""
+    count = len(feasible)
+    fields = {name: np.zeros(count) for name in GraspResult._fields}
+    fields.update({level: np.asarray(feasible) for level in LEVELS})
+    fields.update(feasible=np.asarray(feasible), converged=np.asarray(converged), quality=np.asarray(quality, float),
+                  palm_pos=np.arange(count, dtype=float)[:, None] * np.ones(3), attempt=np.zeros(count, np.int32),
+                  attempt_feasible=np.asarray(feasible)[:, None], reason=np.ones(count, int), steps=np.ones(count, int),
+                  penetration=np.zeros(count), self_penetration=np.zeros(count))
+    return GraspResult(**fields)
+
+
+def test_best_attempt_is_the_feasible_one_of_largest_quality_else_the_first_converged():
+    # 2 attempts x 4 grid points, attempt-major: rows 0-3 attempt 0, rows 4-7 attempt 1
+    feasible = [False, True, False, False, True, True, False, False]
+    converged = [True, True, False, False, True, True, True, False]
+    quality = [0.0, 0.2, 0.0, 0.0, 0.1, 0.3, 0.0, 0.0]
+    kept = best_attempts(_made_result(feasible, converged, quality), 2)
+    # point 0: only attempt 1 feasible; 1: both, attempt 1 of larger epsilon; 2: neither, attempt 1
+    # converged; 3: nothing, attempt 0
+    np.testing.assert_array_equal(kept.attempt, [1, 1, 1, 0])
+    np.testing.assert_array_equal(kept.palm_pos[:, 0], [4, 5, 6, 3])  # every field from the kept row
+    np.testing.assert_array_equal(kept.feasible, [True, True, False, False])
+    np.testing.assert_array_equal(kept.converged, [True, True, True, False])
+    np.testing.assert_array_equal(kept.attempt_feasible, [[False, True], [True, True], [False, False], [False, False]])
+    rates = result_rates(kept)
+    assert rates["feasible_rate"] == 0.5 and rates["feasible_rate_by_attempt"] == [0.25, 0.5]
+    assert rates["attempts"] == 2 and rates["kept_attempt_counts"] == [1, 3]
+    assert best_attempts(_made_result(feasible, converged, quality), 1).palm_pos.shape == (8, 3)  # one attempt: as is
+    with pytest.raises(ValueError, match="3 attempts"):
+        best_attempts(_made_result(feasible, converged, quality), 3)
+
+
+@pytest.mark.slow
+def test_the_first_attempt_is_the_single_attempt_plan_in_float64():
+    config = apply_overrides(Config(), poses=4, max_steps=200)
+    single = run_sweep("dora", "sphere", config.replace(grid=dataclasses.replace(config.grid, attempts=1)),
+                       dtype=jnp.float64, progress=False)
+    double = run_sweep("dora", "sphere", config, dtype=jnp.float64, progress=False)
+    np.testing.assert_array_equal(double.result.attempt_feasible[:, 0], single.result.feasible)
+    assert np.all(double.result.feasible >= single.result.feasible)
+    first = double.result.attempt == 0
+    np.testing.assert_allclose(double.result.q[first], single.result.q[first], atol=1e-8)
+    np.testing.assert_allclose(double.grid.palm_rot[first], single.grid.palm_rot[first])
 
 
 @pytest.mark.slow

@@ -13,7 +13,7 @@ from gpis_jax.pipeline import fit_object
 from hands.kinematics import fingertip_frames, load_hand
 from planners import attractors as att
 from planners.config import Config, GridConfig, paper_method
-from planners.grid import ISOTROPY_RATIO, narrow_up, palm_grid
+from planners.grid import ISOTROPY_RATIO, attempt_starts, narrow_up, palm_grid
 from planners.planner import initial_states, make_problem
 
 
@@ -77,3 +77,23 @@ def test_paper_grid_is_the_polar_grid_and_narrow_only_turns_about_the_approach_a
     np.testing.assert_allclose(polar.palm_rot @ approach, narrow.palm_rot @ approach, atol=1e-6)  # same approach
     turned = np.abs(np.einsum("bi,bi->b", polar.palm_rot @ np.asarray(hand.up_axis), narrow.palm_rot @ np.asarray(hand.up_axis)))
     assert np.any(turned < 0.5)  # the bottle is long: some side views turn the fingers across it
+
+
+@pytest.mark.parametrize("attempts", [2, 4])
+def test_attempts_turn_the_palm_about_its_approach_axis(attempts):
+    hand = load_hand("allegro")
+    fitted = fit_object("teacan")
+    grid = palm_grid(hand, fitted.samples.points, np.asarray(fitted.model.centre), GridConfig(num_azimuth=3, num_polar=3))
+    starts = attempt_starts(hand, grid, attempts)
+    points = len(grid.palm_pos)
+    assert starts.palm_rot.shape == (attempts * points, 3, 3)
+    approach, up = np.asarray(hand.approach_axis), np.asarray(hand.up_axis)
+    for k in range(attempts):
+        rows = slice(k * points, (k + 1) * points)
+        np.testing.assert_allclose(starts.palm_pos[rows], grid.palm_pos)  # the same place, the same reach
+        np.testing.assert_allclose(starts.palm_rot[rows] @ approach, grid.palm_rot @ approach, atol=1e-6)
+        cosine = np.einsum("bi,bi->b", starts.palm_rot[rows] @ up, grid.palm_rot @ up)
+        np.testing.assert_allclose(cosine, np.cos(2 * np.pi * k / attempts), atol=1e-6)  # turned by 2 pi k / A
+        np.testing.assert_allclose(np.einsum("bij,bkj->bik", starts.palm_rot[rows], starts.palm_rot[rows]),
+                                   np.broadcast_to(np.eye(3), (points, 3, 3)), atol=1e-6)
+    assert attempt_starts(hand, grid, 1) is grid

@@ -19,7 +19,8 @@ from planners.cli import main
 from planners.config import Config, GridConfig, PlannerConfig
 from planners.sweep import SWEEP_FILES, run_sweep, write_sweep
 
-FULL_GRID = Config(planner=PlannerConfig(max_steps=25))
+# One start per grid point here (400 rows, not 1,600): the default 4 attempts are tested on small grids.
+FULL_GRID = Config(grid=GridConfig(attempts=1), planner=PlannerConfig(max_steps=25))
 # One small config for the other tests, so that they share one compilation (the CLI test too:
 # --poses 9 --max-steps 60 gives the same config).
 SMALL = Config(grid=GridConfig(num_azimuth=3, num_polar=3), planner=PlannerConfig(max_steps=60))

@@ -209,7 +209,7 @@ def _plan_hand(hand, objects, config, out, *, method, mesh, chunk, scale, dtype,
     for k, item in enumerate(prepared):
         groups.setdefault((np.shape(item.problem.surface_points), jnp.result_type(item.problem.surface_points).name), []).append(k)
     bar = None
-    starts = [item.grid if method == "baseline" else item.starts for item in prepared]  # the baseline: the grid itself
+    starts = [item.starts for item in prepared]  # the same starts for both methods
     total = sum(len(item.palm_pos) for item in starts)
     if progress:
         from tqdm.auto import tqdm
@@ -236,7 +236,7 @@ def _plan_hand(hand, objects, config, out, *, method, mesh, chunk, scale, dtype,
 
         if method == "baseline":  # the joint-space search runs per object, on one device
             for k in members:
-                grid, searched = prepared[k].grid, {"iterations": 1}
+                grid, searched = starts[k], {"iterations": 1}
                 states = baseline.search(prepared[k].problem, grid.palm_pos, grid.palm_rot, config.baseline, config.planner,
                                          timing=searched)
                 states = jax.tree_util.tree_map(np.asarray, states)

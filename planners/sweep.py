@@ -134,7 +134,7 @@ def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, me
     mesh = device_mesh(devices)
     prepared = prepare_sweep(hand_spec, object_spec, config, scale=scale, name=name, dtype=dtype)
     grid = prepared.grid
-    starts = grid if method == "baseline" else prepared.starts  # the baseline searches from the grid itself
+    starts = prepared.starts  # the same starts for both methods, so they are judged alike
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -150,7 +150,7 @@ def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, me
 
     if method == "baseline":
         timing = {"iterations": 1}
-        states = baseline.search(prepared.problem, grid.palm_pos, grid.palm_rot, config.baseline, config.planner,
+        states = baseline.search(prepared.problem, starts.palm_pos, starts.palm_rot, config.baseline, config.planner,
                                  progress=report, timing=timing)
     else:
         (states,), timing = plan_rows([prepared.problem], object_rows([starts]), config.planner, mesh=mesh, chunk=chunk,

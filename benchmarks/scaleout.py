@@ -62,6 +62,7 @@ def main(argv=None):
     parser.add_argument("--hand", default="dora")
     parser.add_argument("--devices", default=None, help="comma-separated device counts (default: 1 and all local devices)")
     parser.add_argument("--keep", default=None, help="keep the sweeps in this folder (default: a temporary one)")
+    parser.add_argument("--config", default=None, help="a config file (or shipped name) for every sweep (default: the defaults)")
     parser.add_argument("--out", required=True)
     args = parser.parse_args(argv)
     local = jax.local_device_count()
@@ -72,7 +73,7 @@ def main(argv=None):
     if objects is None or len(objects) != args.objects:
         dataset_folder(work / "objects", args.objects)
         objects = dataset_objects([], str(work / "objects"))
-    config = apply_overrides(load_config(None), poses=args.poses)
+    config = apply_overrides(load_config(args.config), poses=args.poses)
     rows, reference = [], None
     for devices in counts:
         out = work / f"devices-{devices}"
@@ -117,7 +118,7 @@ def main(argv=None):
                      f"{100 * r['same_reason_as_1_device']:.1f}% / {100 * r['same_feasible_as_1_device']:.1f}% | {r['resume_s']:.1f} |")
     table = "\n".join(lines)
     print(table)
-    write_results(args.out, "scaleout", {"hand": args.hand, "objects": args.objects, "poses": args.poses,
+    write_results(args.out, "scaleout", {"hand": args.hand, "objects": args.objects, "poses": args.poses, "config": args.config,
                                          "device": device_description(), "local_devices": local}, rows, markdown=table)
     Path(args.out).with_suffix(".md").write_text(f"Device: {device_description()}\n\n{table}\n")
 

@@ -89,7 +89,8 @@ def cmd_sweep(args) -> int:
                       dtype=dtype, progress=not args.quiet, devices=args.devices, chunk=args.chunk)
     paths = write_sweep(sweep, args.out, force=args.force)
     summary = sweep.summary
-    print(f"{summary['hand']['name']} x {summary['object']['name']} ({summary['method']}, {summary['poses']} poses): "
+    starts = f", {summary['attempts']} starts each" if summary.get("attempts", 1) > 1 else ""
+    print(f"{summary['hand']['name']} x {summary['object']['name']} ({summary['method']}, {summary['poses']} poses{starts}): "
           f"feasible {100 * summary['feasible_rate']:.2f}% (converged {100 * summary['converged_rate']:.2f}%, "
           f"+collision-free {100 * summary['collision_free_rate']:.2f}%, +self-collision-free "
           f"{100 * summary['self_collision_free_rate']:.2f}%, +force closure {100 * summary['force_closure_rate']:.2f}%), "

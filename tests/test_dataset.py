@@ -24,7 +24,7 @@ from planners.dataset import dataset_objects, grasps_csv, summary_markdown
 ROOT = Path(__file__).resolve().parents[1]
 
 SCRIPT = textwrap.dedent("""
-    import json, sys
+    import dataclasses, json, sys
     from pathlib import Path
     import jax, jax.numpy as jnp
     from planners import dataset
@@ -33,6 +33,9 @@ SCRIPT = textwrap.dedent("""
     out = Path(sys.argv[1])
     assert jax.local_device_count() == 4, jax.devices()
     config = apply_overrides(load_config(None), poses=16, max_steps=60)
+    # one start per pose: 4 attempts x 16 poses x 2 objects (32 rows per device) hung on 4 forced devices
+    # of a 2-core host (the LAPACK pool hazard of planners/batching.py cpu_pool_hazard)
+    config = config.replace(grid=dataclasses.replace(config.grid, attempts=1))
     objects = dataset.dataset_objects(["sphere", str(out / "ball.obj")])
     quiet = dict(progress=False, log=lambda *a: None, dtype=jnp.float64)
     for devices in (4, 1):

@@ -29,3 +29,36 @@ def _compiles_during(function, *args, **kwargs):
 def compiles_during():
     """``compiles_during(function, *args, **kwargs) -> (output, XLA compilations while it ran)``."""
     return _compiles_during
+
+
+def _memory_maps() -> int:
+    """Memory mappings of this process (Linux; 0 elsewhere): each compiled XLA CPU program holds some."""
+    try:
+        with open("/proc/self/maps") as maps:
+            return sum(1 for _ in maps)
+    except OSError:
+        return 0
+
+
+_PEAK_MAPS = [0]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Free every compiled program after each test module (JAX's caches and the planner's loop cache).
+    Full-suite runs crashed inside XLA's CPU compiler late in the suite (SIGSEGV/SIGABRT in
+    ``backend_compile``, a different test each run, every module passing alone). One process compiles
+    over a thousand programs and each holds memory mappings (the kernel allows ``vm.max_map_count`` per
+    process), so this keeps mappings and memory bounded; the suspected cause, not a proven one. The peak
+    mapping count is printed at the end of the run."""
+    yield
+    _PEAK_MAPS[0] = max(_PEAK_MAPS[0], _memory_maps())
+    from planners import planner
+
+    planner._COMPILED.clear()
+    jax.clear_caches()
+
+
+def pytest_terminal_summary(terminalreporter):
+    terminalreporter.write_line(f"peak memory mappings of the test process (before each module's release): "
+                                f"{_PEAK_MAPS[0]} (limit: vm.max_map_count)")

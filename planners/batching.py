@@ -126,7 +126,8 @@ def object_rows(grids) -> Rows:
 
 
 def plan_rows(problems: list[Problem], rows: Rows, config: PlannerConfig, *, mesh=None, chunk: int | None = None,
-              on_object: Callable | None = None, progress: Callable | None = None, chunk_steps: int = 100):
+              on_object: Callable | None = None, progress: Callable | None = None, chunk_steps: int = 100,
+              pad_to_bucket: bool = False):
     """Plan every row; returns ``(states per object (host PlannerState, poses in order), timing)``.
 
     ``chunk``: rows per device per batch (None: from free device memory, at most ``MAX_CHUNK``).
@@ -134,6 +135,7 @@ def plan_rows(problems: list[Problem], rows: Rows, config: PlannerConfig, *, mes
     ``progress(rows_done, steps)``: after every chunk of planning steps. ``timing``: compile_s,
     run_s, iterations (summed over batches), pose_steps, compiles, batches, devices, chunk (the
     rows per device finally used) and ``per_object`` (object -> the batch timing when it finished).
+    ``pad_to_bucket``: pad each batch to its power-of-two bucket (:func:`planners.planner.plan`).
     """
     devices = mesh_size(mesh)
     if chunk is not None and chunk < 1:
@@ -181,7 +183,7 @@ def plan_rows(problems: list[Problem], rows: Rows, config: PlannerConfig, *, mes
         try:
             _, batch_timing = plan(problem, rows.palm_pos[batch], rows.palm_rot[batch], config, progress=report,
                                    chunk_steps=chunk_steps, object_index=index, mesh=mesh, on_done=done_in_batch,
-                                   memory_limit=limit)
+                                   memory_limit=limit, pad_to_bucket=pad_to_bucket)
         except BatchTooLarge as error:
             ran = error.rows // devices  # memory grows about linearly with the rows per device
             if ran <= MIN_CHUNK:

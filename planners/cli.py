@@ -89,7 +89,11 @@ def cmd_sweep(args) -> int:
                       dtype=dtype, progress=not args.quiet, devices=args.devices, chunk=args.chunk)
     paths = write_sweep(sweep, args.out, force=args.force)
     summary = sweep.summary
-    starts = f", {summary['attempts']} starts each" if summary.get("attempts", 1) > 1 else ""
+    starts = ""
+    if summary.get("attempts", 1) > 1:
+        rows = summary["timing"]["rows_planned"]
+        starts = (f", up to {summary['attempts']} starts each, {rows} planned" if summary["timing"].get("retry") == "failed"
+                  else f", {summary['attempts']} starts each")
     print(f"{summary['hand']['name']} x {summary['object']['name']} ({summary['method']}, {summary['poses']} poses{starts}): "
           f"feasible {100 * summary['feasible_rate']:.2f}% (converged {100 * summary['converged_rate']:.2f}%, "
           f"+collision-free {100 * summary['collision_free_rate']:.2f}%, +self-collision-free "

@@ -57,7 +57,7 @@ class PlannerConfig:
     bisection_steps: int = 30  # bisection refinements of the ray crossing
     give_up_steps: int = 300  # no-progress give-up: a pose stops (reason "no_progress") when its convergence residual has not fallen below give_up_ratio x its best for this many steps (0: off, the paper)
     give_up_ratio: float = 0.9  # progress means the residual max(position/position_tol, normal/normal_tol_deg, surface/surface_tol) fell below this share of its best so far
-    compact_min_rows: int = 0  # batch compaction never re-packs below this many rows per device (0: automatic, 1 on the CPU, 1024 on a GPU/TPU: planners.planner.compaction_floor); changes times (results only at float rounding)
+    compact_min_rows: int = 0  # batch compaction never re-packs below this many rows per device (0: automatic, 16 on the CPU, 1024 on a GPU/TPU: planners.planner.compaction_floor); changes times (results only at float rounding)
 
     def enabled(self, name: str) -> bool:
         """Whether the beyond-the-paper term ``name`` (one of :data:`SWITCHED_TERMS`) is on, i.e. its
@@ -136,11 +136,14 @@ class GridConfig:
     roll: float = 0.0  # extra rotation of the palm about its approach axis (rad)
     standoff_margin: float = 0.0  # added to the reach rule's palm distance (m)
     attempts: int = 4  # starts per grid point, the palm turned by 360/attempts deg steps about its approach axis; the best grasp is kept (1: the paper)
+    retry: str = "auto"  # which attempts plan: "all" (every attempt of every point, one batch), "failed" (attempt k only where attempts 0..k-1 found no feasible grasp; rounds), "auto" ("failed" on a CPU, "all" on a GPU/TPU); planners/attempts.py
 
     def validate(self, section: str = "grid") -> None:
         require(self.num_azimuth >= 1 and self.num_polar >= 1, section, "num_azimuth and num_polar must be >= 1")
         require(self.up in ("polar", "narrow"), section, f"up must be 'polar' or 'narrow', got {self.up!r}")
         require(self.attempts >= 1, section, f"attempts must be >= 1, got {self.attempts}")
+        require(self.retry in ("auto", "all", "failed"), section,
+                f"retry must be 'auto', 'all' or 'failed', got {self.retry!r}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -6,7 +6,8 @@
 What it does, per hand: every object's GPIS is fitted and its palm grid laid out (the objects of
 one training size, ``[gpis] num_samples``, stack), then all (object x pose) rows plan as one array
 program split over the local devices (``planners.batching.plan_rows``: a 1-D ``jax.sharding.Mesh``
-along the rows, batches sized from free device memory or ``--chunk``). Each object's files are
+along the rows, batches sized from free device memory or ``--chunk``; with several ``[grid] attempts``
+and ``retry = "failed"`` one such program per attempt round, ``planners.attempts``). Each object's files are
 written (atomically) as soon as its last pose is done, so a preempted job loses at most the objects
 still planning; ``--resume`` skips every (hand, object) whose files are complete and were made with
 the same config and method.
@@ -53,10 +54,11 @@ from gpis_jax.objects import BUILTIN_OBJECTS, SUPPORTED_EXTENSIONS, object_name
 from hands.kinematics import load_hand
 
 from . import baseline
-from .batching import device_mesh, mesh_size, object_rows, plan_rows
+from .attempts import plan_attempts, resolve_retry
+from .batching import device_mesh, mesh_size
 from .config import Config
 from .result import LEVELS
-from .sweep import METHODS, SWEEP_FILES, device_description, finish_sweep, prepare_sweep, write_sweep
+from .sweep import METHODS, SWEEP_FILES, device_description, finish_sweep, judge, prepare_sweep, write_sweep
 
 SUMMARY_FILES = ("summary.json", "summary.md", "grasps.csv")
 RATE_KEYS = ("feasible_rate", "converged_rate", "collision_free_rate", "self_collision_free_rate", "force_closure_rate")
@@ -214,27 +216,31 @@ def _plan_hand(hand, objects, config, out, *, method, mesh, chunk, scale, dtype,
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=total, desc=f"{hand.name} x {len(prepared)} objects", unit="pose")
+        bar = tqdm(total=total, desc=f"{hand.name} x {len(prepared)} objects", unit="start")
     written = [0]
 
-    def write(k, states, timing):
-        sweep = finish_sweep(prepared[k], states, timing, config, method=method, object_spec=kept[k].spec,
-                             scale=scale, dtype=dtype)
+    def write(k, result, planned, timing):
+        sweep = finish_sweep(prepared[k], result, timing, config, method=method, object_spec=kept[k].spec,
+                             planned=planned, scale=scale, dtype=dtype)
         write_sweep(sweep, pair_dir(out, hand.name, kept[k].name), force=True)  # refused up front if not wanted
         record["planned"].append({"hand": hand.name, "object": kept[k].name, "feasible_rate": sweep.summary["feasible_rate"]})
         written[0] += 1
         if bar is not None:
             bar.set_postfix(written=written[0])
 
-    timing = {"rows": total, "run_s": 0.0, "compile_s": 0.0, "batches": 0, "devices": mesh_size(mesh)}
+    timing = {"rows": 0, "run_s": 0.0, "compile_s": 0.0, "batches": 0, "devices": mesh_size(mesh)}
+    platform = jax.default_backend() if mesh is None else mesh.devices.flat[0].platform
+    retry = resolve_retry(config.grid.retry, platform)
     done_before = [0]
-    for members in groups.values():
-        def report(done, steps, base=done_before[0]):
-            if bar is not None:
-                bar.n = base + done
+    for number, members in enumerate(groups.values()):
+        later = sum(len(starts[k].palm_pos) for group in list(groups.values())[number + 1:] for k in group)
+
+        def report(done, group_total, steps, base=done_before[0], later=later):
+            if bar is not None:  # with retry = "failed" the rows to plan become known round by round
+                bar.total, bar.n = base + group_total + later, base + done
                 bar.refresh()
 
-        if method == "baseline":  # the joint-space search runs per object, on one device
+        if method == "baseline":  # the joint-space search runs per object, on one device, from every start
             for k in members:
                 grid, searched = starts[k], {"iterations": 1}
                 states = baseline.search(prepared[k].problem, grid.palm_pos, grid.palm_rot, config.baseline, config.planner,
@@ -242,21 +248,27 @@ def _plan_hand(hand, objects, config, out, *, method, mesh, chunk, scale, dtype,
                 states = jax.tree_util.tree_map(np.asarray, states)
                 timing["run_s"] += searched["run_s"]
                 timing["compile_s"] += searched["compile_s"]
-                write(k, states, searched)
+                timing["rows"] += len(grid.palm_pos)
+                write(k, judge(prepared[k], states, config), None, searched)
+            done_before[0] += sum(len(starts[k].palm_pos) for k in members)
         else:
-            _, group_timing = plan_rows([prepared[k].problem for k in members], object_rows([starts[k] for k in members]),
-                                        config.planner, mesh=mesh, chunk=chunk, progress=report,
-                                        on_object=lambda j, states, t, members=members: write(members[j], states, t))
-            for key in ("run_s", "compile_s", "batches"):
+            _, group_timing = plan_attempts(
+                [prepared[k].problem for k in members], [starts[k] for k in members],
+                [len(prepared[k].grid.palm_pos) for k in members],
+                lambda j, states, members=members: judge(prepared[members[j]], states, config), config, retry=retry,
+                mesh=mesh, chunk=chunk, progress=report,
+                on_object=lambda j, result, planned, t, members=members: write(members[j], result, planned, t))
+            for key in ("run_s", "compile_s", "batches", "rows"):
                 timing[key] += group_timing[key]
             timing["chunk"] = group_timing["chunk"]
-        done_before[0] += sum(len(starts[k].palm_pos) for k in members)
+            done_before[0] += group_timing["rows"]
     if bar is not None:
         bar.close()
     timing["wall_s"] = time.perf_counter() - started
     timing["objects"] = len(prepared)
-    timing["poses_per_s_per_device"] = total / max(timing["run_s"], 1e-9) / timing["devices"]
-    log(f"{hand.name}: {len(prepared)} objects, {total} poses in {timing['wall_s']:.1f} s "
+    timing["poses_per_s_per_device"] = timing["rows"] / max(timing["run_s"], 1e-9) / timing["devices"]
+    points = sum(len(item.grid.palm_pos) for item in prepared)
+    log(f"{hand.name}: {len(prepared)} objects, {points} grid poses, {timing['rows']} starts planned in {timing['wall_s']:.1f} s "
         f"({timing['run_s']:.1f} s planning, {timing['compile_s']:.1f} s compile, "
         f"{timing['poses_per_s_per_device']:.0f} poses/s per device on {timing['devices']} device(s))")
     return timing

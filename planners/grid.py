@@ -132,6 +132,13 @@ def palm_grid(hand, surface_points, centre, config: GridConfig = GridConfig()) -
     return PalmGrid(palm_pos=palm_pos, palm_rot=palm_rot, azimuth=azimuth, polar=polar, radius=radius)
 
 
+def attempt_rows(attempt, points: int, which=None) -> np.ndarray:
+    """Row indices into :func:`attempt_starts` of attempt(s) ``attempt`` (int or (n,) ints) of the grid
+    points ``which`` ((n,) ints; None: all ``points`` of them): ``attempt * points + which``."""
+    which = np.arange(points) if which is None else np.asarray(which, int)
+    return np.asarray(attempt, int) * int(points) + which
+
+
 @full_precision
 def attempt_starts(hand, grid: PalmGrid, attempts: int) -> PalmGrid:
     """The planner's start poses: the grid repeated ``attempts`` times, attempt-major (row

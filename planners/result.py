@@ -21,8 +21,12 @@ Levels (each a per-pose flag of the FINAL configuration; ``[evaluation]`` holds 
 Attempts (``[grid] attempts``, :func:`planners.grid.attempt_starts`): when the planner started
 several times from each grid point, :func:`best_attempts` keeps one grasp per point: the feasible
 attempt of the largest epsilon; else the first converged one; else the first. So a point counts as
-feasible (or converged) when any of its attempts is; ``attempt`` records which was kept and
-``attempt_feasible`` every attempt's flag, and ``results.json`` reports each attempt's feasible rate.
+feasible (or converged) when any of its attempts is; ``attempt`` records which was kept,
+``attempt_feasible`` every attempt's flag and ``attempt_planned`` which attempts ran at all (with
+``[grid] retry = "failed"`` an attempt runs only where the earlier ones found no feasible grasp:
+``planners.attempts``; one that did not run counts as not feasible). ``results.json`` reports each
+attempt's feasible rate, how many points it ran on, and the feasible rate after the first k
+attempts (the same in both retry modes).
 
 Rates (:func:`result_rates`): ``converged_rate`` and ``feasible_rate`` are shares of all poses;
 ``collision_free_rate``, ``self_collision_free_rate`` and ``force_closure_rate`` are shares of all poses
@@ -47,7 +51,8 @@ from hands.collision import self_penetration_mujoco
 from hands.kinematics import fingertip_frames, link_points
 
 from .config import Config
-from .planner import CONVERGED, REASONS, Problem, PlannerState
+from .planner import CONVERGED, REASONS, Problem, PlannerState, bucket_rows
+from .grid import attempt_rows
 from .quality import epsilon_batch
 
 LEVELS = ("converged", "on_surface", "collision_free", "self_collision_free", "force_closure", "feasible")
@@ -62,7 +67,7 @@ class GraspResult(NamedTuple):
     (B,) m (deepest link point inside the object, 0 when outside), self_penetration (B,) m (deepest
     link-link overlap), within_limits (B,), quality (B,) Ferrari-Canny epsilon (0 unless on_surface);
     attempt (B,) int: the attempt kept (module docstring; 0 with one attempt), attempt_feasible (B, A)
-    bool: the feasible flag of each of the A attempts."""
+    bool: the feasible flag of each of the A attempts, attempt_planned (B, A) bool: which of them ran."""
 
     palm_pos: np.ndarray
     palm_rot: np.ndarray
@@ -88,6 +93,7 @@ class GraspResult(NamedTuple):
     quality: np.ndarray
     attempt: np.ndarray
     attempt_feasible: np.ndarray
+    attempt_planned: np.ndarray
 
 
 def _evaluate_one(problem: Problem, state: PlannerState):
@@ -100,6 +106,15 @@ def _evaluate_one(problem: Problem, state: PlannerState):
     depth = jnp.max(-jax.vmap(lambda p: gp.signed_distance(gpis, p))(points))
     within = jnp.all((state.q >= hand.q_lower) & (state.q <= hand.q_upper))
     return tips, tip_distance, tip_normals, variance, negative, points, jnp.maximum(depth, 0.0), within
+
+
+def _pad_rows(tree, rows: int):
+    """Every leaf of ``tree`` (leading batch axis) padded to ``rows`` rows with copies of row 0."""
+    def pad(leaf):
+        leaf = jnp.asarray(leaf)
+        extra = rows - leaf.shape[0]
+        return leaf if extra <= 0 else jnp.concatenate([leaf, jnp.repeat(leaf[:1], extra, axis=0)])
+    return jax.tree_util.tree_map(pad, tree)
 
 
 _evaluate = jax.jit(lambda problem, states: jax.vmap(lambda s: _evaluate_one(problem, s))(states))
@@ -120,12 +135,13 @@ def summarize(problem: Problem, states: PlannerState, config: Config = Config(),
     whose ``position_tol``/``surface_tol`` define ``on_surface`` (default ``config.planner``).
     """
     tolerances = planner_tolerances or config.planner
+    count = int(np.shape(states.done)[0])
+    padded = _pad_rows(states, bucket_rows(count))  # batch sizes vary (attempt rounds): compile per bucket only
     tips, tip_distance, tip_normals, variance, negative, points, gpis_depth, within = jax.tree_util.tree_map(
-        np.asarray, _evaluate(problem, states))
+        lambda leaf: np.asarray(leaf)[:count], _evaluate(problem, padded))
     states = jax.tree_util.tree_map(np.asarray, states)
     if mesh_distance is not None:
-        batch, count = points.shape[:2]
-        penetration = np.maximum(-mesh_distance(points.reshape(-1, 3)).reshape(batch, count).min(axis=1), 0.0)
+        penetration = np.maximum(-mesh_distance(points.reshape(-1, 3)).reshape(points.shape[:2]).min(axis=1), 0.0)
     else:
         penetration = gpis_depth
     self_penetration, _ = self_penetration_mujoco(problem.hand, states.q)
@@ -133,8 +149,8 @@ def summarize(problem: Problem, states: PlannerState, config: Config = Config(),
     converged = (states.reason == CONVERGED) & within
     on_surface = within & np.all(np.abs(tip_distance) <= tolerances.position_tol + tolerances.surface_tol, axis=1)
     centre = problem.gpis.centre
-    epsilon = np.asarray(epsilon_batch(tips, -tip_normals, centre, torque_scale(problem.surface_points, centre),
-                                       config.quality))
+    epsilon = np.asarray(epsilon_batch(*_pad_rows((tips, -tip_normals), bucket_rows(count)), centre,
+                                       torque_scale(problem.surface_points, centre), config.quality))[:count]
     quality = np.where(on_surface, epsilon, 0.0)
     collision_free = penetration < tol
     self_collision_free = np.asarray(self_penetration) < tol
@@ -149,27 +165,36 @@ def summarize(problem: Problem, states: PlannerState, config: Config = Config(),
         attractors=states.attractors, contact_variance=variance, variance_negative=negative,
         penetration=penetration, self_penetration=np.asarray(self_penetration), within_limits=within, quality=quality,
         attempt=np.zeros(len(converged), np.int32), attempt_feasible=feasible[:, None],
+        attempt_planned=np.ones((len(converged), 1), bool),
     )
 
 
-def best_attempts(result: GraspResult, attempts: int) -> GraspResult:
+def best_attempts(result: GraspResult, attempts: int, planned=None) -> GraspResult:
     """One grasp per grid point from a result of ``attempts`` starts per point, attempt-major
-    (row ``k * B + i``: attempt k of point i; :func:`planners.grid.attempt_starts`): per point the
+    (row ``k * B + i``: attempt k of point i; :func:`planners.grid.attempt_rows`): per point the
     feasible attempt of the largest quality, else the first converged attempt, else attempt 0
-    (module docstring). Returns a :class:`GraspResult` of B rows."""
+    (module docstring). ``planned`` (A*B,) bool: the rows that were planned (None: all); the others
+    hold placeholders and are never kept (attempt 0 of every point must be planned). Returns a
+    :class:`GraspResult` of B rows."""
+    rows = len(result.feasible)
+    planned = np.ones(rows, bool) if planned is None else np.asarray(planned, bool)
+    if rows % attempts or planned.shape != (rows,):
+        raise ValueError(f"best_attempts: {rows} rows are not {attempts} attempts of the same grid "
+                         f"(or planned has shape {planned.shape})")
     if attempts == 1:
         return result
-    rows = len(result.feasible)
-    if rows % attempts:
-        raise ValueError(f"best_attempts: {rows} rows are not {attempts} attempts of the same grid")
     points = rows // attempts
     by_point = lambda values: np.asarray(values).reshape((attempts, points) + np.shape(values)[1:])  # noqa: E731
-    feasible, converged, quality = by_point(result.feasible), by_point(result.converged), by_point(result.quality)
-    rank = np.where(feasible, 2.0 + quality, np.where(converged, 1.0, 0.0))  # feasible > converged > neither
+    ran = by_point(planned)
+    if not ran[0].all():
+        raise ValueError("best_attempts: attempt 0 of every grid point must be planned")
+    feasible, converged, quality = by_point(result.feasible) & ran, by_point(result.converged) & ran, by_point(result.quality)
+    rank = np.where(feasible, 2.0 + quality, np.where(converged, 1.0, np.where(ran, 0.0, -1.0)))  # feasible > converged > neither > not planned
     attempt = np.argmax(rank, axis=0)  # the first of equal ranks: attempt 0 when none is feasible or converged
-    chosen = attempt * points + np.arange(points)
-    kept = result._replace(attempt=attempt.astype(np.int32), attempt_feasible=feasible.T)
-    return GraspResult(*[value if name in ("attempt", "attempt_feasible") else np.asarray(value)[chosen]
+    chosen = attempt_rows(attempt, points)
+    kept = result._replace(attempt=attempt.astype(np.int32), attempt_feasible=feasible.T, attempt_planned=ran.T)
+    per_point = ("attempt", "attempt_feasible", "attempt_planned")
+    return GraspResult(*[value if name in per_point else np.asarray(value)[chosen]
                          for name, value in kept._asdict().items()])
 
 
@@ -209,6 +234,9 @@ def result_rates(result: GraspResult) -> dict:
         "self_penetration_median_converged_m": _median(result.self_penetration[converged]),
         "attempts": int(result.attempt_feasible.shape[1]),
         "feasible_rate_by_attempt": [float(rate) for rate in result.attempt_feasible.mean(axis=0)],
+        "points_planned_by_attempt": result.attempt_planned.sum(axis=0).tolist(),
+        "feasible_rate_within_attempts": [float(rate) for rate in
+                                          np.logical_or.accumulate(result.attempt_feasible, axis=1).mean(axis=0)],
         "kept_attempt_counts": np.bincount(result.attempt, minlength=result.attempt_feasible.shape[1]).tolist(),
     }
     return rates
@@ -222,7 +250,8 @@ def results_document(result: GraspResult, *, hand, object_name: str, object_sour
     """The ``results.json`` schema: what was planned, how it went, how long it took, with what config.
 
     ``timing``: ``wall_s_total``, ``run_s`` (planning without compile), ``compile_s``, ``iterations``,
-    optionally ``rows`` (the starts planned, every attempt of every grid pose; default: the grid poses).
+    optionally ``rows`` (the starts planned; default: the grid poses), ``retry`` and ``rounds`` (the
+    attempt mode resolved and the planning rounds run, ``planners.attempts``).
     ``fidelity``: the GPIS's errors at held-out surface samples and the guard's verdict
     (:func:`gpis_jax.fidelity.fidelity_guard`), written as ``gpis_fidelity`` (null if not measured).
     """
@@ -244,6 +273,8 @@ def results_document(result: GraspResult, *, hand, object_name: str, object_sour
             "compile_s": timing["compile_s"],
             "loop_iterations": timing["iterations"],
             "rows_planned": batch,
+            "retry": timing.get("retry"),
+            "rounds": timing.get("rounds", 1),
             "us_per_loop_iteration": timing["run_s"] * 1e6 / iterations,
             "us_per_pose_step_amortised": timing["run_s"] * 1e6 / (iterations * batch),
         },

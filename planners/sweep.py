@@ -29,9 +29,10 @@ from gpis_jax.pipeline import fit_object
 from hands.kinematics import load_hand
 
 from . import baseline
-from .batching import device_mesh, object_rows, plan_rows
+from .attempts import plan_attempts, resolve_retry
+from .batching import device_mesh
 from .config import Config
-from .grid import PalmGrid, attempt_starts, palm_grid
+from .grid import PalmGrid, attempt_rows, attempt_starts, palm_grid
 from .planner import make_problem
 from .result import GraspResult, best_attempts, result_arrays, results_document, summarize, torque_scale
 
@@ -62,8 +63,8 @@ def device_description() -> str:
 class Prepared(NamedTuple):
     """One (hand, object) ready to plan: the fitted GPIS and its reports, the object's source, the
     palm grid, the planner's start poses (``starts``: the grid's ``[grid] attempts`` starts per point,
-    :func:`planners.grid.attempt_starts`), the planning problem, and when preparing started
-    (``time.perf_counter``)."""
+    :func:`planners.grid.attempt_starts`), the planning problem, the mesh's exact signed distance
+    (None for point clouds) and when preparing started (``time.perf_counter``)."""
 
     model: gp.GPIS
     fit_report: gp.FitReport
@@ -73,6 +74,7 @@ class Prepared(NamedTuple):
     grid: PalmGrid
     starts: PalmGrid
     problem: object
+    mesh_distance: MeshDistance | None
     started: float
 
 
@@ -88,29 +90,37 @@ def prepare_sweep(hand, object_spec: str, config: Config = Config(), *, scale: f
     grid = palm_grid(hand, samples.points, np.asarray(model.centre), config.grid)
     problem = make_problem(hand, model, samples.points, dtype)
     starts = attempt_starts(hand, grid, config.grid.attempts)
-    return Prepared(model, fit_report, fidelity, samples, source, grid, starts, problem, started)
-
-
-def finish_sweep(prepared: Prepared, states, timing: dict, config: Config, *, method: str, object_spec: str,
-                 scale: float | None = None, dtype=jnp.float32) -> Sweep:
-    """Judge the final states of one object's poses (``summarize``) and build its ``results.json``.
-
-    ``states``: one per grid pose, or one per start of ``prepared.starts`` (several attempts per grid
-    pose: the best is kept, :func:`planners.result.best_attempts`, and the sweep's grid then holds
-    the kept attempt's start rotation)."""
-    problem, source, grid = prepared.problem, prepared.source, prepared.grid
     mesh_distance = MeshDistance(source.mesh, name=source.name) if source.mesh is not None else None
-    rows, points = len(np.asarray(states.done)), len(grid.palm_pos)
+    return Prepared(model, fit_report, fidelity, samples, source, grid, starts, problem, mesh_distance, started)
+
+
+def judge(prepared: Prepared, states, config: Config) -> GraspResult:
+    """The planner states of some of ``prepared``'s starts judged at every level
+    (:func:`planners.result.summarize`; penetration on the mesh when there is one)."""
+    return summarize(prepared.problem, states, config, mesh_distance=prepared.mesh_distance)
+
+
+def finish_sweep(prepared: Prepared, result: GraspResult, timing: dict, config: Config, *, method: str,
+                 object_spec: str, planned=None, scale: float | None = None, dtype=jnp.float32) -> Sweep:
+    """Keep one grasp per grid point of the judged starts (:func:`judge`) and build ``results.json``.
+
+    ``result``: one row per grid pose, or one per start of ``prepared.starts`` (several attempts per
+    grid pose: the best is kept, :func:`planners.result.best_attempts`, and the sweep's grid then
+    holds the kept attempt's start rotation); ``planned``: which of those rows planned (None: all;
+    ``planners.attempts``). ``timing``: as :func:`planners.result.results_document`."""
+    problem, source, grid = prepared.problem, prepared.source, prepared.grid
+    rows, points = int(np.shape(result.feasible)[0]), len(grid.palm_pos)
     attempts = rows // points
-    result = best_attempts(summarize(problem, states, config, mesh_distance=mesh_distance), attempts)
+    result = best_attempts(result, attempts, planned)
     if attempts > 1:
-        grid = grid._replace(palm_rot=prepared.starts.palm_rot[result.attempt * points + np.arange(points)])
-    timing = dict(timing, wall_s_total=time.perf_counter() - prepared.started, rows=rows)
+        grid = grid._replace(palm_rot=prepared.starts.palm_rot[attempt_rows(result.attempt, points)])
+    timing = dict(timing, wall_s_total=time.perf_counter() - prepared.started)
+    timing.setdefault("rows", rows)
     summary = results_document(
         result, hand=problem.hand, object_name=source.name, object_source=source.source, method=method,
         fit_report=prepared.fit_report, torque_scale_m=torque_scale(problem.surface_points, problem.gpis.centre),
         timing=timing, device=device_description(), dtype=jnp.dtype(dtype).name, config=config,
-        penetration_source="mesh" if mesh_distance is not None else "gpis", fidelity=prepared.fidelity,
+        penetration_source="mesh" if prepared.mesh_distance is not None else "gpis", fidelity=prepared.fidelity,
         object_spec=str(object_spec), scale=scale)
     return Sweep(summary=summary, result=result, grid=grid, gpis=prepared.model, hand=problem.hand,
                  surface_points=np.asarray(prepared.samples.points))
@@ -126,6 +136,8 @@ def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, me
     object's name in the results (default: the built-in's name, or the file's; see ``object_name``).
     ``devices``: local devices the poses are split over (None: all; ``planners.batching``), ``chunk``:
     poses per device per batch (None: from free device memory).
+    With several ``[grid] attempts`` per pose, ``[grid] retry`` says which plan (``planners.attempts``;
+    the baseline searches from every start).
     The GPIS is first measured at held-out surface samples (``fidelity_guard``: written to
     ``results.json`` as ``gpis_fidelity``; a warning suggests ``--samples N`` when the fit is poor).
     """
@@ -139,27 +151,31 @@ def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, me
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(starts.palm_pos), desc=f"{prepared.problem.hand.name} x {prepared.source.name}",
+        bar = tqdm(total=len(grid.palm_pos), desc=f"{prepared.problem.hand.name} x {prepared.source.name}",
                    unit="start" if starts is not grid else "pose")
 
-    def report(done, iterations):
+    def report(done, total, iterations):
         if bar is not None:
-            bar.n = done
+            bar.total, bar.n = total, done
             bar.set_postfix(step=iterations)
             bar.refresh()
 
+    planned = None
     if method == "baseline":
         timing = {"iterations": 1}
         states = baseline.search(prepared.problem, starts.palm_pos, starts.palm_rot, config.baseline, config.planner,
-                                 progress=report, timing=timing)
+                                 progress=lambda done, steps: report(done, len(starts.palm_pos), steps), timing=timing)
+        result = judge(prepared, states, config)
     else:
-        (states,), timing = plan_rows([prepared.problem], object_rows([starts]), config.planner, mesh=mesh, chunk=chunk,
-                                      progress=report, chunk_steps=chunk_steps)
-        timing.pop("per_object")
+        platform = jax.default_backend() if mesh is None else mesh.devices.flat[0].platform
+        ((result, planned),), timing = plan_attempts(
+            [prepared.problem], [starts], [len(grid.palm_pos)], lambda k, states: judge(prepared, states, config),
+            config, retry=resolve_retry(config.grid.retry, platform), mesh=mesh, chunk=chunk, progress=report,
+            chunk_steps=chunk_steps)
     if bar is not None:
         bar.close()
-    return finish_sweep(prepared, states, timing, config, method=method, object_spec=object_spec, scale=scale,
-                        dtype=dtype)
+    return finish_sweep(prepared, result, timing, config, method=method, object_spec=object_spec, planned=planned,
+                        scale=scale, dtype=dtype)
 
 
 def write_sweep(sweep: Sweep, out_dir, force: bool = False):

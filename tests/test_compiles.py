@@ -100,7 +100,7 @@ def test_compaction_changes_no_result(sphere, monkeypatch):
     problem, grid = sphere
     config = PlannerConfig(max_steps=300, give_up_steps=40, give_up_ratio=1.0)  # poses finish at many steps
     monkeypatch.setattr(pl, "COMPACT_FACTOR", 2)
-    compacted, timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, config, chunk_steps=20)
+    compacted, timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, config, chunk_steps=20, min_rows=1)
     whole, whole_timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, config, chunk_steps=20, compact=False)
     assert len(timing["buckets"]) > 1 and timing["buckets"][-1] < len(grid.palm_pos)  # it did compact
     assert whole_timing["buckets"] == [len(grid.palm_pos)] and timing["pose_steps"] < whole_timing["pose_steps"]
@@ -119,7 +119,7 @@ def test_compaction_changes_no_result(sphere, monkeypatch):
 
 
 def test_compaction_floor_and_bucket():
-    assert pl.compaction_floor(0, "cpu") == 1 and pl.compaction_floor(0, "gpu") == pl.ACCELERATOR_MIN_ROWS
+    assert pl.compaction_floor(0, "cpu") == pl.CPU_MIN_ROWS == 16 and pl.compaction_floor(0, "gpu") == pl.ACCELERATOR_MIN_ROWS
     assert pl.compaction_floor(0, "tpu") == pl.ACCELERATOR_MIN_ROWS and pl.compaction_floor(64, "gpu") == 64
     assert pl.compaction_bucket(9, 400, 1, 1) == 16  # 16 * 4 <= 400: re-pack
     assert pl.compaction_bucket(150, 400, 1, 1) is None  # 256 * 4 > 400: keep the batch

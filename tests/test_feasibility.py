@@ -17,7 +17,8 @@ from planners.config import Config, GridConfig, PlannerConfig, apply_overrides, 
 from planners.grid import palm_grid
 from planners.planner import initial_states, make_problem, plan_step
 from planners.quality import epsilon_batch
-from planners.result import LEVELS, GraspResult, best_attempts, result_rates, summarize
+from planners.result import LEVELS, best_attempts, result_rates, summarize
+from made_results import made_result
 from planners.sweep import run_sweep
 
 PAPER = load_config(shipped_config("paper"))
@@ -171,19 +172,15 @@ def test_levels_are_consistent_on_a_small_sweep(config_name):
     np.testing.assert_array_equal(result.feasible, result.attempt_feasible.any(axis=1))  # a point: any attempt
     assert np.all((result.attempt >= 0) & (result.attempt < attempts))
     assert np.all(result.attempt_feasible[np.arange(9), result.attempt] == result.feasible)  # the kept one is feasible
-    assert summary["timing"]["rows_planned"] == 9 * attempts
-
-
-def _made_result(feasible, converged, quality):
-    """A hand-made :class:`GraspResult` of len(feasible) rows (only the flags, quality and palm_pos matter)."""
-    count = len(feasible)
-    fields = {name: np.zeros(count) for name in GraspResult._fields}
-    fields.update({level: np.asarray(feasible) for level in LEVELS})
-    fields.update(feasible=np.asarray(feasible), converged=np.asarray(converged), quality=np.asarray(quality, float),
-                  palm_pos=np.arange(count, dtype=float)[:, None] * np.ones(3), attempt=np.zeros(count, np.int32),
-                  attempt_feasible=np.asarray(feasible)[:, None], reason=np.ones(count, int), steps=np.ones(count, int),
-                  penetration=np.zeros(count), self_penetration=np.zeros(count))
-    return GraspResult(**fields)
+    planned = result.attempt_planned
+    assert planned.shape == (9, attempts) and planned[:, 0].all()
+    assert summary["timing"]["rows_planned"] == planned.sum() == sum(summary["points_planned_by_attempt"])
+    assert np.all(planned[np.arange(9), result.attempt]), "the kept attempt ran"
+    assert not np.any(result.attempt_feasible & ~planned), "an attempt that did not run is not feasible"
+    if summary["timing"]["retry"] == "failed":  # attempt k runs only where attempts 0..k-1 found nothing
+        earlier = np.logical_or.accumulate(result.attempt_feasible, axis=1)[:, :-1]
+        np.testing.assert_array_equal(planned[:, 1:], ~earlier)
+    assert summary["feasible_rate_within_attempts"][-1] == pytest.approx(summary["feasible_rate"])
 
 
 def test_best_attempt_is_the_feasible_one_of_largest_quality_else_the_first_converged():
@@ -191,7 +188,7 @@ def test_best_attempt_is_the_feasible_one_of_largest_quality_else_the_first_conv
     feasible = [False, True, False, False, True, True, False, False]
     converged = [True, True, False, False, True, True, True, False]
     quality = [0.0, 0.2, 0.0, 0.0, 0.1, 0.3, 0.0, 0.0]
-    kept = best_attempts(_made_result(feasible, converged, quality), 2)
+    kept = best_attempts(made_result(feasible, converged, quality), 2)
     # point 0: only attempt 1 feasible; 1: both, attempt 1 of larger epsilon; 2: neither, attempt 1
     # converged; 3: nothing, attempt 0
     np.testing.assert_array_equal(kept.attempt, [1, 1, 1, 0])
@@ -202,9 +199,28 @@ def test_best_attempt_is_the_feasible_one_of_largest_quality_else_the_first_conv
     rates = result_rates(kept)
     assert rates["feasible_rate"] == 0.5 and rates["feasible_rate_by_attempt"] == [0.25, 0.5]
     assert rates["attempts"] == 2 and rates["kept_attempt_counts"] == [1, 3]
-    assert best_attempts(_made_result(feasible, converged, quality), 1).palm_pos.shape == (8, 3)  # one attempt: as is
+    assert rates["feasible_rate_within_attempts"] == [0.25, 0.5] and rates["points_planned_by_attempt"] == [4, 4]
+    assert best_attempts(made_result(feasible, converged, quality), 1).palm_pos.shape == (8, 3)  # one attempt: as is
     with pytest.raises(ValueError, match="3 attempts"):
-        best_attempts(_made_result(feasible, converged, quality), 3)
+        best_attempts(made_result(feasible, converged, quality), 3)
+
+
+def test_an_attempt_that_did_not_plan_is_never_kept():
+    # as above, but attempt 1 of points 1 and 2 never ran (retry = "failed"): their placeholder rows
+    # claim feasible / converged and must be ignored
+    feasible = [False, True, False, False, True, True, False, False]
+    converged = [True, True, False, False, True, True, True, False]
+    quality = [0.0, 0.2, 0.0, 0.0, 0.1, 0.9, 0.0, 0.0]
+    planned = [True, True, True, True, True, False, False, True]
+    kept = best_attempts(made_result(feasible, converged, quality), 2, planned)
+    np.testing.assert_array_equal(kept.attempt, [1, 0, 0, 0])
+    np.testing.assert_array_equal(kept.feasible, [True, True, False, False])
+    np.testing.assert_array_equal(kept.attempt_planned, [[True, True], [True, False], [True, False], [True, True]])
+    np.testing.assert_array_equal(kept.attempt_feasible, [[False, True], [True, False], [False, False], [False, False]])
+    rates = result_rates(kept)
+    assert rates["points_planned_by_attempt"] == [4, 2] and rates["feasible_rate_within_attempts"] == [0.25, 0.5]
+    with pytest.raises(ValueError, match="attempt 0"):
+        best_attempts(made_result(feasible, converged, quality), 2, [False] + planned[1:])
 
 
 @pytest.mark.slow

@@ -71,12 +71,13 @@ def hand_made_sweeps(monkeypatch):
         shapes = {"palm_pos": (count, 3), "palm_rot": (count, 3, 3), "q": (count, dof), "position_error": (count, n),
                   "normal_error_deg": (count, n), "contact_points": (count, n, 3), "contact_normals": (count, n, 3),
                   "attractors": (count, n, 3), "contact_variance": (count, n), "variance_negative": (count, n),
-                  "attempt_feasible": (count, 1)}
+                  "attempt_feasible": (count, 1), "attempt_planned": (count, 1)}
         fields = {name: np.zeros(shapes.get(name, (count,))) for name in GraspResult._fields}
         works = hand_spec == "dora" and method == "attractor"
         for name in ("converged", "on_surface", "collision_free", "self_collision_free", "force_closure", "feasible",
                      "within_limits", "variance_negative", "attempt_feasible"):
             fields[name] = np.full(fields[name].shape, works)
+        fields["attempt_planned"] = np.ones((count, 1), bool)
         fields.update(palm_pos=np.array([centre - [0.215, 0, 0], centre - [0.415, 0, 0]]),
                       palm_rot=np.tile(np.eye(3), (count, 1, 1)), reason=np.zeros(count, int), steps=np.full(count, 30),
                       attempt=np.zeros(count, int),

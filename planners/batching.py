@@ -24,7 +24,6 @@ devices").
 from __future__ import annotations
 
 import os
-import warnings
 from typing import Callable, NamedTuple
 
 import jax
@@ -40,29 +39,6 @@ MAX_CHUNK = 1 << 16  # rows per device per batch at most (the default when memor
 MIN_CHUNK = 8  # below this a batch that does not fit is an error
 
 
-def cpu_pool_hazard(devices: int, platform: str, cores: int | None = None) -> str | None:
-    """The warning for ``devices`` devices of ``platform`` on a host of ``cores`` CPUs (default: this
-    host's usable CPUs), or None when there is no hazard.
-
-    XLA runs every CPU device's program on one shared intra-op thread pool (one thread per core),
-    and the batched LAPACK Cholesky of the IK step (``damped_pinv``; ``lapack_spotrf_ffi``,
-    ``ParallelBatchMap``) queues work on that pool and blocks until it is done. With at least as many
-    forced CPU devices as cores, every pool thread can end up blocked: measured, a 20-object x
-    400-pose sweep on 4 forced devices of a 2-core host hung (all threads in ``futex_do_wait``; gdb:
-    4 threads in ``CholeskyFactorization`` -> ``BlockingCounter::Wait``), with
-    ``--xla_cpu_multi_thread_eigen=false`` too. Small batches (a few dozen poses per device) run the
-    factorisation inline and finish. GPUs are not affected."""
-    if platform != "cpu" or devices < 2:
-        return None
-    if cores is None:
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    if devices < cores:
-        return None
-    return (f"{devices} CPU devices on a {cores}-core host: large batches may deadlock in XLA's shared CPU thread pool "
-            f"(batched LAPACK Cholesky inside every device's loop; planners/batching.py cpu_pool_hazard). "
-            f"Use fewer forced devices than cores (--devices {max(cores - 1, 1)}), or small --chunk values")
-
-
 def device_mesh(devices: int | None = None):
     """A 1-D mesh (axis ``"poses"``) over the first ``devices`` local devices (None: all of them).
     With one device the mesh is None: plain single-device arrays, no sharding machinery at all."""
@@ -73,9 +49,6 @@ def device_mesh(devices: int | None = None):
     if not 1 <= count <= len(local):
         raise OptionError(f"--devices {devices}: this process has {len(local)} local device(s) "
                           f"({local[0].platform}); choose 1..{len(local)}")
-    hazard = cpu_pool_hazard(count, local[0].platform)
-    if hazard:
-        warnings.warn(hazard, stacklevel=2)
     return None if count == 1 else Mesh(np.array(local[:count]), ("poses",))
 
 

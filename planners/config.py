@@ -135,7 +135,7 @@ class GridConfig:
     up: str = "narrow"  # palm up axis (the fingers' direction): "polar" (the paper: along e_phi) or "narrow" (across the object's narrowest extent seen from the palm)
     roll: float = 0.0  # extra rotation of the palm about its approach axis (rad)
     standoff_margin: float = 0.0  # added to the reach rule's palm distance (m)
-    attempts: int = 4  # starts per grid point, the palm turned by 360/attempts deg steps about its approach axis; the best grasp is kept (1: the paper)
+    attempts: int = 8  # starts per grid point, the palm turned about its approach axis in 360/attempts deg steps, spread-first order (planners/grid.py); the best grasp is kept (1: the paper)
     retry: str = "auto"  # which attempts plan: "all" (every attempt of every point, one batch), "failed" (attempt k only where attempts 0..k-1 found no feasible grasp; rounds), "auto" ("failed" on a CPU, "all" on a GPU/TPU); planners/attempts.py
 
     def validate(self, section: str = "grid") -> None:

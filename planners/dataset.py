@@ -242,13 +242,13 @@ def _plan_hand(hand, objects, config, out, *, method, mesh, chunk, scale, dtype,
 
         if method == "baseline":  # the joint-space search runs per object, on one device, from every start
             for k in members:
-                grid, searched = starts[k], {"iterations": 1}
-                states = baseline.search(prepared[k].problem, grid.palm_pos, grid.palm_rot, config.baseline, config.planner,
-                                         timing=searched)
+                start_poses, searched = starts[k], {"iterations": 1}
+                states = baseline.search(prepared[k].problem, start_poses.palm_pos, start_poses.palm_rot, config.baseline,
+                                         config.planner, timing=searched)
                 states = jax.tree_util.tree_map(np.asarray, states)
                 timing["run_s"] += searched["run_s"]
                 timing["compile_s"] += searched["compile_s"]
-                timing["rows"] += len(grid.palm_pos)
+                timing["rows"] += len(start_poses.palm_pos)
                 write(k, judge(prepared[k], states, config), None, searched)
             done_before[0] += sum(len(starts[k].palm_pos) for k in members)
         else:

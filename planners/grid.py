@@ -19,11 +19,14 @@ direction the fingers extend in) maps to, by ``[grid] up``:
 ``roll`` turns the palm further about its approach axis.
 
 Attempts (beyond the paper; ``[grid] attempts``, 1 in ``configs/paper.toml``): the planner starts
-from every grid point ``attempts`` times, the palm turned by ``2 pi k / attempts`` (k = 0, 1, ...)
-about its approach axis (:func:`attempt_starts`; 4 by default: the grid pose, turned a quarter, half
-(which swaps the sides the thumb and the fingers close from) and three quarters round). The palm position,
-and so the reach rule below, is the same for every attempt; ``planners.result.best_attempts``
-keeps one grasp per grid point.
+from every grid point ``attempts`` times, the palm turned about its approach axis by the A even
+turns ``2 pi j / A`` (:func:`attempt_starts`; 8 by default: 45 degree steps), taken in a spread-first
+order (:func:`attempt_rolls`: 0, 180, 90, 270, 45, 225, 135, 315 degrees for A = 8), so that the
+first k attempts are always about evenly spread. That matters with ``[grid] retry = "failed"``
+(``planners.attempts``), where attempt k runs only for the points still without a feasible grasp:
+the half turn (which swaps the sides the thumb and the fingers close from) finds more new grasps
+than a neighbouring 45 degree turn (measured: README). The palm position, and so the reach rule
+below, is the same for every attempt; ``planners.result.best_attempts`` keeps one grasp per grid point.
 
 Distance (the paper: "the closing fingers can just reach the object"; its rule is not given).
 Ours: with the fingers in the natural posture q*, let ``d_tip`` be the largest distance of a
@@ -80,8 +83,14 @@ def narrow_up(surface_points, centre, direction, polar_up):
 
 
 def attempt_rolls(attempts: int) -> np.ndarray:
-    """(attempts,) rad: the turn of each attempt about the palm's approach axis, ``2 pi k / attempts``."""
-    return 2.0 * np.pi * np.arange(int(attempts)) / int(attempts)
+    """(attempts,) rad: the turn of each attempt about the palm's approach axis: the A turns
+    ``2 pi j / A`` ordered by the bit-reversed j (the van der Corput order: 0, 1/2, 1/4, 3/4, 1/8, ...
+    of a full turn for A a power of two), so every prefix is spread about evenly round the circle."""
+    attempts = int(attempts)
+    bits = max(attempts - 1, 0).bit_length()
+    reverse = lambda j: int(format(j, f"0{bits}b")[::-1], 2) if bits else 0  # noqa: E731
+    order = sorted(range(attempts), key=reverse)
+    return 2.0 * np.pi * np.asarray(order, float) / attempts
 
 
 class PalmGrid(NamedTuple):

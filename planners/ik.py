@@ -46,16 +46,42 @@ def task_jacobian(tip_normal, target_normal):
     return jnp.einsum("ij,iab->iajb", eye, blocks).reshape(4 * n, 6 * n)
 
 
+def _cholesky_solve_unrolled(gram, rhs):
+    """``gram^-1 rhs`` for a small SPD ``gram`` (m, m) by a Cholesky factorisation written in plain
+    jnp ops (column by column, m static: the task rows, a few dozen at most), no LAPACK custom call. On CPU the
+    batched LAPACK calls (``lapack_spotrf_ffi``, ``lapack_strsm_ffi``) queue work on XLA's shared
+    intra-op thread pool and block until it is done, which deadlocked sweeps on as many forced CPU
+    devices as cores (gdb: every pool thread in ``CholeskyFactorization`` -> ``BlockingCounter::Wait``;
+    a 20-object x 400-pose sweep on 4 forced devices of a 2-core host, ``--xla_cpu_multi_thread_eigen=false``
+    too). With this the planner loop holds no custom call on CPU (tests/test_compiles.py)."""
+    m = gram.shape[0]
+    lower = jnp.zeros_like(gram)
+    for j in range(m):  # static: one column per step
+        pivot = jnp.sqrt(gram[j, j] - jnp.sum(lower[j, :j] ** 2))
+        column = (gram[j + 1:, j] - lower[j + 1:, :j] @ lower[j, :j]) / pivot
+        lower = lower.at[j, j].set(pivot).at[j + 1:, j].set(column)
+    y = jnp.zeros_like(rhs)
+    for i in range(m):  # forward substitution, L y = rhs
+        y = y.at[i].set((rhs[i] - lower[i, :i] @ y[:i]) / lower[i, i])
+    x = jnp.zeros_like(rhs)
+    for i in reversed(range(m)):  # back substitution, L^T x = y
+        x = x.at[i].set((y[i] - lower[i + 1:, i] @ x[i + 1:]) / lower[i, i])
+    return x
+
+
 def damped_pinv(matrix, damping):
     """Damped least-squares pseudo-inverse ``J^T (J J^T + damping I)^-1`` via Cholesky.
 
     A floor of ``10 eps tr(J J^T)`` is added to ``damping`` so that the Cholesky factorisation stays
-    well defined in float32 however large the entries of ``J`` grow.
+    well defined in float32 however large the entries of ``J`` grow. On CPU the factorisation is
+    :func:`_cholesky_solve_unrolled` (no LAPACK call inside the planner loop); elsewhere LAPACK/cuSOLVER.
     """
     gram = matrix @ matrix.T
     floor = 10.0 * jnp.finfo(matrix.dtype).eps * jnp.trace(gram)
     gram = gram + (damping + floor) * jnp.eye(matrix.shape[0], dtype=matrix.dtype)
-    return cho_solve(cho_factor(gram), matrix).T
+    solved = jax.lax.platform_dependent(gram, matrix, cpu=_cholesky_solve_unrolled,
+                                        default=lambda g, b: cho_solve(cho_factor(g), b))
+    return solved.T
 
 
 def secondary_velocity(tip_pos, q, q_star, object_centre):

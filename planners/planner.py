@@ -354,6 +354,13 @@ _COMPILED: dict = {}  # (structure, avals, chunk, flags) -> compiled advance; se
 _COMPILED_MAX = 32
 
 
+def clear_compiled() -> None:
+    """Drop every loop compiled by :func:`compiled_advance` (and JAX's own caches), freeing their
+    memory: for long processes that plan many different shapes (a test suite, a notebook)."""
+    _COMPILED.clear()
+    jax.clear_caches()
+
+
 def _abstract_key(tree) -> tuple:
     """Hashable structure + (shape, dtype, weak) of every leaf: what a compiled function is specialised to."""
     leaves, treedef = jax.tree_util.tree_flatten(tree)
@@ -503,8 +510,9 @@ def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, pr
     stream results out while the rest still plans.
     ``memory_limit``: bytes per device; raises :class:`BatchTooLarge` before running a loop whose
     compiled memory (:func:`compiled_bytes`) exceeds it. ``pad_to_bucket``: pad the batch with
-    finished poses up to its power-of-two bucket (the shapes compaction uses), so batches of varying
-    size reuse compiled loops instead of compiling their own (``planners.attempts``' later rounds).
+    finished poses up to its power-of-two bucket, at least the compaction floor (the shapes
+    compaction uses), so batches of varying size reuse compiled loops instead of compiling their
+    own (``planners.attempts``' later rounds).
     Returns ``(final_states, timing)`` with timing = dict(compile_s, run_s, iterations, pose_steps,
     compiles, buckets, devices): ``compile_s`` the time spent compiling loops not yet in the module cache
     (``compiles`` of them; a first call of the initial-state jit counts whole as compile time), ``run_s``
@@ -519,8 +527,12 @@ def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, pr
     floor = compaction_floor(config.compact_min_rows if min_rows is None else int(min_rows), platform)
     started, cached = time.perf_counter(), _init_batch._cache_size()
     total = int(np.shape(palm_pos)[0])
-    # finished copies of pose 0 fill the batch up to a multiple of the devices (or its bucket)
-    pad = (bucket_rows(total, devices) if pad_to_bucket else -(-total // devices) * devices) - total
+    # finished copies of pose 0 fill the batch up to a multiple of the devices (or its bucket, at least
+    # the compaction floor: every small batch then shares one compiled loop)
+    if pad_to_bucket:
+        pad = max(bucket_rows(total, devices), bucket_rows(floor * devices, devices)) - total
+    else:
+        pad = -(-total // devices) * devices - total
     rows = np.concatenate([np.arange(total), np.zeros(pad, int)])
     objects = None if object_index is None else np.asarray(object_index, np.int32)
     index = None if objects is None else jnp.asarray(objects[rows])

@@ -55,6 +55,7 @@ from .planner import CONVERGED, REASONS, Problem, PlannerState, bucket_rows
 from .grid import attempt_rows
 from .quality import epsilon_batch
 
+MIN_JUDGED_ROWS = 16  # summarize pads smaller batches to this (one compile serves every small attempt round)
 LEVELS = ("converged", "on_surface", "collision_free", "self_collision_free", "force_closure", "feasible")
 
 
@@ -136,7 +137,8 @@ def summarize(problem: Problem, states: PlannerState, config: Config = Config(),
     """
     tolerances = planner_tolerances or config.planner
     count = int(np.shape(states.done)[0])
-    padded = _pad_rows(states, bucket_rows(count))  # batch sizes vary (attempt rounds): compile per bucket only
+    rows = max(bucket_rows(count), MIN_JUDGED_ROWS)  # batch sizes vary (attempt rounds): compile per bucket only
+    padded = _pad_rows(states, rows)
     tips, tip_distance, tip_normals, variance, negative, points, gpis_depth, within = jax.tree_util.tree_map(
         lambda leaf: np.asarray(leaf)[:count], _evaluate(problem, padded))
     states = jax.tree_util.tree_map(np.asarray, states)
@@ -149,7 +151,7 @@ def summarize(problem: Problem, states: PlannerState, config: Config = Config(),
     converged = (states.reason == CONVERGED) & within
     on_surface = within & np.all(np.abs(tip_distance) <= tolerances.position_tol + tolerances.surface_tol, axis=1)
     centre = problem.gpis.centre
-    epsilon = np.asarray(epsilon_batch(*_pad_rows((tips, -tip_normals), bucket_rows(count)), centre,
+    epsilon = np.asarray(epsilon_batch(*_pad_rows((tips, -tip_normals), rows), centre,
                                        torque_scale(problem.surface_points, centre), config.quality))[:count]
     quality = np.where(on_surface, epsilon, 0.0)
     collision_free = penetration < tol

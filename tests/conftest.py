@@ -53,10 +53,9 @@ def _release_compiled_programs():
     mapping count is printed at the end of the run."""
     yield
     _PEAK_MAPS[0] = max(_PEAK_MAPS[0], _memory_maps())
-    from planners import planner
+    from planners.planner import clear_compiled
 
-    planner._COMPILED.clear()
-    jax.clear_caches()
+    clear_compiled()
 
 
 def pytest_terminal_summary(terminalreporter):

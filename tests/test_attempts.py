@@ -93,7 +93,7 @@ def test_all_plans_every_attempt_in_one_round(monkeypatch):
 @pytest.mark.slow
 def test_all_mode_through_a_sweep():
     config = apply_overrides(Config(), poses=9, max_steps=50)
-    sweep = run_sweep("dora", "sphere", config.replace(grid=dataclasses.replace(config.grid, retry="all")),
+    sweep = run_sweep("dora", "sphere", config.replace(grid=dataclasses.replace(config.grid, retry="all", attempts=4)),
                       progress=False)
     result, summary = sweep.result, sweep.summary
     assert result.attempt_planned.shape == (9, 4) and result.attempt_planned.all()

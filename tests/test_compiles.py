@@ -176,3 +176,15 @@ def test_importing_the_library_leaves_the_compile_cache_off():
     env = {k: v for k, v in __import__("os").environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
     assert out.stdout.strip().splitlines()[-1] == "None"
+
+
+def test_the_cpu_planner_loop_calls_no_lapack(sphere):
+    """On the CPU the loop holds no custom call (the IK's Cholesky is plain array ops, planners/ik.py):
+    batched LAPACK calls inside it blocked XLA's shared thread pool and deadlocked sweeps on as many
+    forced CPU devices as cores."""
+    import re
+
+    problem, grid = sphere
+    states = pl.initial_states(problem, grid.palm_pos[:4], grid.palm_rot[:4], CONFIG)
+    text = pl._advance.lower(states, problem, CONFIG, 5, None).as_text()
+    assert not re.findall(r"custom_call", text), sorted(set(re.findall(r"custom_call @?\S+", text)))[:5]

@@ -33,9 +33,9 @@ SCRIPT = textwrap.dedent("""
     out = Path(sys.argv[1])
     assert jax.local_device_count() == 4, jax.devices()
     config = apply_overrides(load_config(None), poses=16, max_steps=60)
-    # one start per pose: 4 attempts x 16 poses x 2 objects (32 rows per device) hung on 4 forced devices
-    # of a 2-core host (the LAPACK pool hazard of planners/batching.py cpu_pool_hazard)
-    config = config.replace(grid=dataclasses.replace(config.grid, attempts=1))
+    # every attempt in one batch: 4 attempts x 16 poses x 2 objects (32 rows per device) is what hung on
+    # 4 forced devices of a 2-core host while the IK factorised with batched LAPACK (planners/ik.py)
+    config = config.replace(grid=dataclasses.replace(config.grid, retry="all", attempts=4))
     objects = dataset.dataset_objects(["sphere", str(out / "ball.obj")])
     quiet = dict(progress=False, log=lambda *a: None, dtype=jnp.float64)
     for devices in (4, 1):
@@ -206,15 +206,3 @@ def test_dataset_refuses_existing_results_before_planning(tmp_path, capsys):
     code = main(["sweep", "--hand", "dora", "--object", "sphere", "--object", "box", "--devices", "3",
                  "--out", str(tmp_path / "o3")])
     assert code == 2 and "local device" in capsys.readouterr().err
-
-
-
-def test_as_many_cpu_devices_as_cores_are_warned_about():
-    """The deadlock hazard of forced CPU devices (planners/batching.py): warned from as many devices
-    as cores, never for GPUs or a single device."""
-    from planners.batching import cpu_pool_hazard
-
-    assert "deadlock" in cpu_pool_hazard(4, "cpu", cores=2) and "--devices 1" in cpu_pool_hazard(4, "cpu", cores=2)
-    assert "--devices 3" in cpu_pool_hazard(4, "cpu", cores=4)
-    assert cpu_pool_hazard(4, "cpu", cores=16) is None
-    assert cpu_pool_hazard(8, "gpu", cores=2) is None and cpu_pool_hazard(1, "cpu", cores=1) is None

@@ -13,7 +13,7 @@ from gpis_jax.pipeline import fit_object
 from hands.kinematics import fingertip_frames, load_hand
 from planners import attractors as att
 from planners.config import Config, GridConfig, paper_method
-from planners.grid import ISOTROPY_RATIO, attempt_starts, narrow_up, palm_grid
+from planners.grid import ISOTROPY_RATIO, attempt_rolls, attempt_starts, narrow_up, palm_grid
 from planners.planner import initial_states, make_problem
 
 
@@ -79,6 +79,15 @@ def test_paper_grid_is_the_polar_grid_and_narrow_only_turns_about_the_approach_a
     assert np.any(turned < 0.5)  # the bottle is long: some side views turn the fingers across it
 
 
+def test_attempt_rolls_are_even_turns_spread_first():
+    np.testing.assert_allclose(np.degrees(attempt_rolls(8)), [0, 180, 90, 270, 45, 225, 135, 315])
+    np.testing.assert_allclose(np.degrees(attempt_rolls(4)), [0, 180, 90, 270])
+    for attempts in (1, 2, 3, 5, 6, 8):
+        rolls = attempt_rolls(attempts)
+        np.testing.assert_allclose(np.sort(rolls), 2 * np.pi * np.arange(attempts) / attempts)  # each even turn once
+        assert rolls[0] == 0.0
+
+
 @pytest.mark.parametrize("attempts", [2, 4])
 def test_attempts_turn_the_palm_about_its_approach_axis(attempts):
     hand = load_hand("allegro")
@@ -93,7 +102,7 @@ def test_attempts_turn_the_palm_about_its_approach_axis(attempts):
         np.testing.assert_allclose(starts.palm_pos[rows], grid.palm_pos)  # the same place, the same reach
         np.testing.assert_allclose(starts.palm_rot[rows] @ approach, grid.palm_rot @ approach, atol=1e-6)
         cosine = np.einsum("bi,bi->b", starts.palm_rot[rows] @ up, grid.palm_rot @ up)
-        np.testing.assert_allclose(cosine, np.cos(2 * np.pi * k / attempts), atol=1e-6)  # turned by 2 pi k / A
+        np.testing.assert_allclose(cosine, np.cos(attempt_rolls(attempts)[k]), atol=1e-6)  # turned by roll k
         np.testing.assert_allclose(np.einsum("bij,bkj->bik", starts.palm_rot[rows], starts.palm_rot[rows]),
                                    np.broadcast_to(np.eye(3), (points, 3, 3)), atol=1e-6)
     assert attempt_starts(hand, grid, 1) is grid

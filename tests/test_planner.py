@@ -78,6 +78,21 @@ def test_damped_pinv_matches_pinv_away_from_singularities():
     np.testing.assert_allclose(damped_pinv(matrix, 1e-12), np.linalg.pinv(np.asarray(matrix)), atol=1e-8)
 
 
+def test_the_cpu_cholesky_solve_equals_lapack():
+    from jax.scipy.linalg import cho_factor, cho_solve
+
+    from planners.ik import _cholesky_solve_unrolled
+
+    rng = np.random.default_rng(3)
+    for rows in (1, 12, 16):
+        matrix = rng.normal(size=(rows, rows + 8))
+        gram, rhs = jnp.asarray(matrix @ matrix.T + 1e-3 * np.eye(rows)), jnp.asarray(matrix)
+        ours = jax.jit(_cholesky_solve_unrolled)(gram, rhs)
+        np.testing.assert_allclose(ours, cho_solve(cho_factor(gram), rhs), rtol=1e-10, atol=1e-12)
+        ours32 = _cholesky_solve_unrolled(gram.astype(jnp.float32), rhs.astype(jnp.float32))
+        assert ours32.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(ours32)))
+
+
 def test_null_space_leaves_primary_task_unchanged(dora):
     palm_pos, palm_rot, q = random_configuration(dora, 3)
     tips, normals = frames_jit(dora, palm_pos, palm_rot, q)

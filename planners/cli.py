@@ -73,7 +73,7 @@ def cmd_sweep(args) -> int:
     if not args.hands or not (args.objects or args.objects_dir):
         raise OptionError("sweep needs --hand and --object (or --objects DIR)")
     config = apply_overrides(load_config(args.config), poses=args.poses, max_steps=args.max_steps, seed=args.seed,
-                             samples=args.samples)
+                             samples=args.samples, attempts=args.attempts, retry=args.retry)
     dtype = jnp.float64 if args.float64 else jnp.float32
     if len(args.hands) > 1 or len(args.objects or ()) > 1 or args.objects_dir or args.resume or distributed:
         return _sweep_dataset(args, config, dtype)
@@ -297,6 +297,8 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--name", default=None, help="object name in the results (default: the file stem, or its folder for generic stems)")
     sweep.add_argument("--method", choices=("attractor", "baseline"), default="attractor")
     sweep.add_argument("--max-steps", type=int, default=None, help="override [planner] max_steps")
+    sweep.add_argument("--attempts", type=int, default=None, help="starts per grid pose, palm rolls (default: [grid] attempts = 8; 1: the paper)")
+    sweep.add_argument("--retry", default=None, help="which attempts plan: all, failed (only poses without a feasible grasp yet) or auto (default: [grid] retry)")
     sweep.add_argument("--float64", action="store_true", help="plan in float64 (default float32)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.add_argument("--validate", action="store_true", help="validate the grasps in MuJoCo physics right after planning (gpis-grasp validate)")

@@ -295,11 +295,13 @@ def _replace_section(config: Config, name: str, **values) -> Config:
 
 
 def apply_overrides(config: Config, *, poses: int | None = None, max_steps: int | None = None,
-                    seed: int | None = None, samples: int | None = None) -> Config:
+                    seed: int | None = None, samples: int | None = None, attempts: int | None = None,
+                    retry: str | None = None) -> Config:
     """``config`` with the command-line overrides applied and validated (None keeps a value).
 
     poses: a square grid of that many initial palm poses (``--poses``, a perfect square);
-    max_steps: ``[planner] max_steps``; seed: ``[gpis] sample_seed``; samples: ``[gpis] num_samples``.
+    max_steps: ``[planner] max_steps``; seed: ``[gpis] sample_seed``; samples: ``[gpis] num_samples``;
+    attempts, retry: ``[grid] attempts`` and ``[grid] retry``.
     The CLI, the tables and the notebook all go through here, so an override means the same everywhere.
     """
     if poses is not None:
@@ -316,6 +318,10 @@ def apply_overrides(config: Config, *, poses: int | None = None, max_steps: int 
         config = _replace_section(config, "gpis", sample_seed=seed)
     if samples is not None:
         config = _replace_section(config, "gpis", num_samples=samples)
+    if attempts is not None:
+        config = _replace_section(config, "grid", attempts=attempts)
+    if retry is not None:
+        config = _replace_section(config, "grid", retry=retry)
     return config
 
 

@@ -12,6 +12,8 @@ In the planner ``p*_i`` is the attractor and ``n*_i = -n_att_i``.
 
 from __future__ import annotations
 
+import contextlib
+
 import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import cho_factor, cho_solve
@@ -53,7 +55,8 @@ def _cholesky_solve_unrolled(gram, rhs):
     intra-op thread pool and block until it is done, which deadlocked sweeps on as many forced CPU
     devices as cores (gdb: every pool thread in ``CholeskyFactorization`` -> ``BlockingCounter::Wait``;
     a 20-object x 400-pose sweep on 4 forced devices of a 2-core host, ``--xla_cpu_multi_thread_eigen=false``
-    too). With this the planner loop holds no custom call on CPU (tests/test_compiles.py)."""
+    too). Traced inside :func:`plain_cholesky`, the planner loop holds no custom call on the CPU
+    (tests/test_compiles.py)."""
     m = gram.shape[0]
     lower = jnp.zeros_like(gram)
     for j in range(m):  # static: one column per step
@@ -69,18 +72,42 @@ def _cholesky_solve_unrolled(gram, rhs):
     return x
 
 
+_PLAIN_CHOLESKY = [False]  # True while a multi-device program traces (plain_cholesky)
+
+
+@contextlib.contextmanager
+def plain_cholesky():
+    """While programs trace inside this context, :func:`damped_pinv` factorises on the CPU with
+    :func:`_cholesky_solve_unrolled` instead of LAPACK. ``planners.planner`` traces its loops sharded
+    over several devices inside it (the deadlock below needs several device programs sharing one
+    pool); a single-device loop keeps LAPACK, which compiles faster and runs a little faster
+    (measured on the 2-core CPU, dora x teacan: 10.3 vs 16 s per loop compile, 12.5 vs 14.2 ms per
+    iteration at 64 rows, 103 vs 109 ms at 400)."""
+    before, _PLAIN_CHOLESKY[0] = _PLAIN_CHOLESKY[0], True
+    try:
+        yield
+    finally:
+        _PLAIN_CHOLESKY[0] = before
+
+
+def _lapack_solve(gram, rhs):
+    return cho_solve(cho_factor(gram), rhs)
+
+
 def damped_pinv(matrix, damping):
     """Damped least-squares pseudo-inverse ``J^T (J J^T + damping I)^-1`` via Cholesky.
 
     A floor of ``10 eps tr(J J^T)`` is added to ``damping`` so that the Cholesky factorisation stays
-    well defined in float32 however large the entries of ``J`` grow. On CPU the factorisation is
-    :func:`_cholesky_solve_unrolled` (no LAPACK call inside the planner loop); elsewhere LAPACK/cuSOLVER.
+    well defined in float32 however large the entries of ``J`` grow. LAPACK/cuSOLVER, except on the
+    CPU inside :func:`plain_cholesky` (multi-device programs): :func:`_cholesky_solve_unrolled`.
     """
     gram = matrix @ matrix.T
     floor = 10.0 * jnp.finfo(matrix.dtype).eps * jnp.trace(gram)
     gram = gram + (damping + floor) * jnp.eye(matrix.shape[0], dtype=matrix.dtype)
-    solved = jax.lax.platform_dependent(gram, matrix, cpu=_cholesky_solve_unrolled,
-                                        default=lambda g, b: cho_solve(cho_factor(g), b))
+    if _PLAIN_CHOLESKY[0]:
+        solved = jax.lax.platform_dependent(gram, matrix, cpu=_cholesky_solve_unrolled, default=_lapack_solve)
+    else:
+        solved = _lapack_solve(gram, matrix)
     return solved.T
 
 

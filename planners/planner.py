@@ -68,7 +68,7 @@ from hands.se3 import integrate_palm_pose, orthonormalize
 from . import attractors as att
 from .clearance import clearance_points, clearance_rows
 from .config import PlannerConfig
-from .ik import ik_velocity, task_deviation
+from .ik import ik_velocity, plain_cholesky, task_deviation
 
 RUNNING, CONVERGED, STALLED, MAX_STEPS, NUMERICAL, NO_PROGRESS = 0, 1, 2, 3, 4, 5
 REASONS = {RUNNING: "running", CONVERGED: "converged", STALLED: "stalled", MAX_STEPS: "max_steps",
@@ -387,8 +387,9 @@ def compiled_advance(states: PlannerState, problem: Problem, config: PlannerConf
     if mesh is None:
         compiled = _advance.lower(states, problem, config, int(num_steps), object_index).compile()
     else:
-        compiled = _sharded_advance(mesh, int(num_steps), object_index is not None).lower(
-            states, problem, config, object_index).compile()
+        with plain_cholesky():  # no LAPACK call that blocks the CPU devices' shared pool (planners/ik.py)
+            compiled = _sharded_advance(mesh, int(num_steps), object_index is not None).lower(
+                states, problem, config, object_index).compile()
     if len(_COMPILED) >= _COMPILED_MAX:
         _COMPILED.pop(next(iter(_COMPILED)))
     _COMPILED[key] = compiled

@@ -278,6 +278,15 @@ def test_bad_overrides_are_refused_before_any_work(tmp_path, capsys, flag, value
     run_cli(capsys, ["tables", flag, value, "--out", out], out, match=match)
 
 
+@pytest.mark.parametrize("flag,value,match", [
+    ("--attempts", "0", r"\[grid\] attempts must be >= 1, got 0"),
+    ("--retry", "first", r"\[grid\] retry must be 'auto', 'all' or 'failed', got 'first'"),
+])
+def test_bad_attempt_overrides_are_refused(tmp_path, capsys, flag, value, match):
+    out = tmp_path / "out"
+    run_cli(capsys, ["sweep", "--hand", "dora", "--object", "sphere", flag, value, "--out", out], out, match=match)
+
+
 def test_a_bad_gpis_resolution_is_refused(tmp_path, capsys):
     out = tmp_path / "out"
     run_cli(capsys, ["gpis", "--object", "sphere", "--resolution", "1", "--out", out], out,

@@ -178,13 +178,20 @@ def test_importing_the_library_leaves_the_compile_cache_off():
     assert out.stdout.strip().splitlines()[-1] == "None"
 
 
-def test_the_cpu_planner_loop_calls_no_lapack(sphere):
-    """On the CPU the loop holds no custom call (the IK's Cholesky is plain array ops, planners/ik.py):
-    batched LAPACK calls inside it blocked XLA's shared thread pool and deadlocked sweeps on as many
-    forced CPU devices as cores."""
+def test_the_multi_device_cpu_loop_calls_no_lapack(sphere):
+    """Traced as multi-device programs are (``planners.ik.plain_cholesky``), the CPU loop holds no
+    custom call: batched LAPACK calls inside it blocked XLA's shared thread pool and deadlocked sweeps
+    on as many forced CPU devices as cores. A single-device loop keeps LAPACK (faster)."""
     import re
+
+    from planners.ik import plain_cholesky
 
     problem, grid = sphere
     states = pl.initial_states(problem, grid.palm_pos[:4], grid.palm_rot[:4], CONFIG)
-    text = pl._advance.lower(states, problem, CONFIG, 5, None).as_text()
+    def lower():  # a fresh function each time: jit's trace cache is keyed on the function
+        return jax.jit(lambda s, p, c: pl.advance(s, p, c, 5, None)).lower(states, problem, CONFIG).as_text()
+
+    with plain_cholesky():
+        text = lower()
     assert not re.findall(r"custom_call", text), sorted(set(re.findall(r"custom_call @?\S+", text)))[:5]
+    assert "lapack" in lower().lower()  # outside the context: LAPACK

@@ -31,12 +31,11 @@ from typing import Callable
 import numpy as np
 
 from .batching import Rows, plan_rows
-from .config import Config
+from .config import RETRY_MODES, Config
 from .grid import PalmGrid, attempt_rows
-from .planner import Problem
+from .planner import Problem, mesh_platform
 from .result import GraspResult
 
-RETRY_MODES = ("auto", "all", "failed")
 
 
 def resolve_retry(retry: str, platform: str) -> str:
@@ -76,14 +75,15 @@ class _Table:
 
 
 def plan_attempts(problems: list[Problem], starts: list[PalmGrid], points: list[int], judge: Callable,
-                  config: Config, *, retry: str, mesh=None, chunk: int | None = None,
+                  config: Config, *, retry: str | None = None, mesh=None, chunk: int | None = None,
                   on_object: Callable | None = None, progress: Callable | None = None,
                   chunk_steps: int = 100) -> tuple[list, dict]:
     """Plan the attempts of every object's grid points (module docstring), judging each round.
 
     ``starts[k]``: object k's starts (``A * points[k]`` rows, attempt-major); ``judge(k, states)``:
     the :class:`GraspResult` of object k's planned rows (states in the order given);
-    ``retry``: ``"all"`` or ``"failed"`` (:func:`resolve_retry`). ``on_object(k, result, planned,
+    ``retry``: ``"all"`` or ``"failed"`` (None: ``[grid] retry`` resolved for the mesh's platform,
+    :func:`resolve_retry`). ``on_object(k, result, planned,
     timing)``: called once per object as soon as none of its rows will plan any more, with its
     judged rows (``A * B`` of them), the (A*B,) bool mask of those that planned, and the timing so
     far (the keys of :func:`planners.batching.plan_rows`, plus ``rows``: the rows planned for it).
@@ -92,6 +92,7 @@ def plan_attempts(problems: list[Problem], starts: list[PalmGrid], points: list[
     plus ``rows`` (planned, all objects), ``rounds`` and ``retry``.
     """
     attempts = config.grid.attempts
+    retry = resolve_retry(config.grid.retry, mesh_platform(mesh)) if retry is None else retry
     tables = [_Table(attempts * count) for count in points]
     pending = [np.ones(count, bool) for count in points]  # no feasible attempt yet
     rows_of = np.zeros(len(problems), int)

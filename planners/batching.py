@@ -89,15 +89,6 @@ class Rows(NamedTuple):
     palm_rot: np.ndarray
 
 
-def object_rows(grids) -> Rows:
-    """Rows of every pose of every object, object-major (object 0's poses first)."""
-    counts = [len(grid.palm_pos) for grid in grids]
-    return Rows(object_index=np.repeat(np.arange(len(grids)), counts),
-                pose_index=np.concatenate([np.arange(c) for c in counts]),
-                palm_pos=np.concatenate([np.asarray(g.palm_pos) for g in grids]),
-                palm_rot=np.concatenate([np.asarray(g.palm_rot) for g in grids]))
-
-
 def plan_rows(problems: list[Problem], rows: Rows, config: PlannerConfig, *, mesh=None, chunk: int | None = None,
               on_object: Callable | None = None, progress: Callable | None = None, chunk_steps: int = 100,
               pad_to_bucket: bool = False):

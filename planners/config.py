@@ -126,6 +126,9 @@ class EvaluationConfig:
         require(self.penetration_tol >= 0, section, "penetration_tol must be >= 0")
 
 
+RETRY_MODES = ("auto", "all", "failed")  # [grid] retry (planners/attempts.py)
+
+
 @dataclasses.dataclass(frozen=True)
 class GridConfig:
     """The spherical grid of initial palm poses (Sec. IV-B)."""
@@ -142,8 +145,7 @@ class GridConfig:
         require(self.num_azimuth >= 1 and self.num_polar >= 1, section, "num_azimuth and num_polar must be >= 1")
         require(self.up in ("polar", "narrow"), section, f"up must be 'polar' or 'narrow', got {self.up!r}")
         require(self.attempts >= 1, section, f"attempts must be >= 1, got {self.attempts}")
-        require(self.retry in ("auto", "all", "failed"), section,
-                f"retry must be 'auto', 'all' or 'failed', got {self.retry!r}")
+        require(self.retry in RETRY_MODES, section, f"retry must be 'auto', 'all' or 'failed', got {self.retry!r}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -54,7 +54,7 @@ from gpis_jax.objects import BUILTIN_OBJECTS, SUPPORTED_EXTENSIONS, object_name
 from hands.kinematics import load_hand
 
 from . import baseline
-from .attempts import plan_attempts, resolve_retry
+from .attempts import plan_attempts
 from .batching import device_mesh, mesh_size
 from .config import Config
 from .result import LEVELS
@@ -229,8 +229,6 @@ def _plan_hand(hand, objects, config, out, *, method, mesh, chunk, scale, dtype,
             bar.set_postfix(written=written[0])
 
     timing = {"rows": 0, "run_s": 0.0, "compile_s": 0.0, "batches": 0, "devices": mesh_size(mesh)}
-    platform = jax.default_backend() if mesh is None else mesh.devices.flat[0].platform
-    retry = resolve_retry(config.grid.retry, platform)
     done_before = [0]
     for number, members in enumerate(groups.values()):
         later = sum(len(starts[k].palm_pos) for group in list(groups.values())[number + 1:] for k in group)
@@ -255,7 +253,7 @@ def _plan_hand(hand, objects, config, out, *, method, mesh, chunk, scale, dtype,
             _, group_timing = plan_attempts(
                 [prepared[k].problem for k in members], [starts[k] for k in members],
                 [len(prepared[k].grid.palm_pos) for k in members],
-                lambda j, states, members=members: judge(prepared[members[j]], states, config), config, retry=retry,
+                lambda j, states, members=members: judge(prepared[members[j]], states, config), config,
                 mesh=mesh, chunk=chunk, progress=report,
                 on_object=lambda j, result, planned, t, members=members: write(members[j], result, planned, t))
             for key in ("run_s", "compile_s", "batches", "rows"):

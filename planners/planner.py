@@ -97,12 +97,22 @@ def compaction_floor(min_rows: int, platform: str) -> int:
     return CPU_MIN_ROWS if platform == "cpu" else ACCELERATOR_MIN_ROWS
 
 
+def floored_bucket(count: int, devices: int, floor: int) -> int:
+    """The smallest power of two >= ``count`` and >= ``floor`` rows per device (a multiple of ``devices``)."""
+    return max(bucket_rows(count, devices), bucket_rows(floor * devices, devices))
+
+
 def compaction_bucket(running: int, rows: int, devices: int, floor: int) -> int | None:
     """The bucket (rows, a multiple of ``devices``) to re-pack ``running`` survivors of a batch of
-    ``rows`` into, or None to keep the batch: the smallest power of two >= ``running`` and >=
-    ``floor`` rows per device, taken only when it cuts the rows at least :data:`COMPACT_FACTOR` times."""
-    bucket = max(bucket_rows(running, devices), bucket_rows(floor * devices, devices))
+    ``rows`` into, or None to keep the batch: :func:`floored_bucket` of ``running``, taken only when it
+    cuts the rows at least :data:`COMPACT_FACTOR` times."""
+    bucket = floored_bucket(running, devices, floor)
     return bucket if bucket * COMPACT_FACTOR <= rows else None
+
+
+def mesh_platform(mesh) -> str:
+    """The platform (``"cpu"``, ``"gpu"``, ...) a batch runs on: the default backend's without a mesh."""
+    return jax.default_backend() if mesh is None else mesh.devices.flat[0].platform
 
 
 class PlannerState(NamedTuple):
@@ -524,16 +534,13 @@ def plan(problem: Problem, palm_pos, palm_rot, config: PlannerConfig, q=None, pr
     if chunk_steps < 1:
         raise OptionError(f"chunk_steps must be >= 1, got {chunk_steps}")
     devices = 1 if mesh is None else int(mesh.devices.size)
-    platform = jax.default_backend() if mesh is None else mesh.devices.flat[0].platform
+    platform = mesh_platform(mesh)
     floor = compaction_floor(config.compact_min_rows if min_rows is None else int(min_rows), platform)
     started, cached = time.perf_counter(), _init_batch._cache_size()
     total = int(np.shape(palm_pos)[0])
     # finished copies of pose 0 fill the batch up to a multiple of the devices (or its bucket, at least
     # the compaction floor: every small batch then shares one compiled loop)
-    if pad_to_bucket:
-        pad = max(bucket_rows(total, devices), bucket_rows(floor * devices, devices)) - total
-    else:
-        pad = -(-total // devices) * devices - total
+    pad = floored_bucket(total, devices, floor) - total if pad_to_bucket else -total % devices
     rows = np.concatenate([np.arange(total), np.zeros(pad, int)])
     objects = None if object_index is None else np.asarray(object_index, np.int32)
     index = None if objects is None else jnp.asarray(objects[rows])

@@ -29,7 +29,7 @@ from gpis_jax.pipeline import fit_object
 from hands.kinematics import load_hand
 
 from . import baseline
-from .attempts import plan_attempts, resolve_retry
+from .attempts import plan_attempts
 from .batching import device_mesh
 from .config import Config
 from .grid import PalmGrid, attempt_rows, attempt_starts, palm_grid
@@ -167,10 +167,9 @@ def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, me
                                  progress=lambda done, steps: report(done, len(starts.palm_pos), steps), timing=timing)
         result = judge(prepared, states, config)
     else:
-        platform = jax.default_backend() if mesh is None else mesh.devices.flat[0].platform
         ((result, planned),), timing = plan_attempts(
             [prepared.problem], [starts], [len(grid.palm_pos)], lambda k, states: judge(prepared, states, config),
-            config, retry=resolve_retry(config.grid.retry, platform), mesh=mesh, chunk=chunk, progress=report,
+            config, mesh=mesh, chunk=chunk, progress=report,
             chunk_steps=chunk_steps)
     if bar is not None:
         bar.close()

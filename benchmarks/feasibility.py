@@ -1,13 +1,15 @@
 """Feasibility at every level, per hand x object, for the improved planner and the paper's method.
 
-    python -m benchmarks.feasibility [--poses 400] [--hands dora allegro leap] [--objects ...] --out FILE.json
+    python -m benchmarks.feasibility [--poses 400] [--hands dora allegro leap] [--objects ...]
+        [--config FILE.toml] --out FILE.json
 
 Prints a markdown table (converged / +collision-free / +self-collision-free / +force closure /
 feasible, median penetration, mean epsilon of feasible grasps, planning time) and writes the rows.
 The joint-space baseline (``planners/baseline.py``) runs on every hand, judged by the same
 grasp-level definition: ``baseline`` with the default config (``approach = "search"``: the palm
 approaches to contact), ``baseline_fixed`` with ``configs/paper.toml`` (the palm fixed at the grid
-pose, as the paper describes it).
+pose, as the paper describes it). ``--config`` replaces the defaults of ``improved`` and
+``baseline`` (a variant to compare; keys it leaves out keep the defaults).
 """
 
 from __future__ import annotations
@@ -33,11 +35,12 @@ def main(argv=None):
     parser.add_argument("--objects", nargs="+", default=["teacan", "mustard_bottle", "banana"])
     parser.add_argument("--methods", nargs="+", default=["improved", "paper", "baseline", "baseline_fixed"],
                         choices=["improved", "paper", "baseline", "baseline_fixed"])
+    parser.add_argument("--config", help="config file for the improved planner and the baseline (default: the defaults)")
     parser.add_argument("--out", required=True)
     parser.add_argument("--sweep-dir", help="also write every sweep (results.json, grasps.npz, ...) under DIR/<method>_<hand>_<object>, "
                         "e.g. for python -m benchmarks.validation")
     args = parser.parse_args(argv)
-    configs = {"improved": apply_overrides(Config(), poses=args.poses),
+    configs = {"improved": apply_overrides(load_config(args.config) if args.config else Config(), poses=args.poses),
                "paper": apply_overrides(load_config(CONFIGS / "paper.toml"), poses=args.poses)}
     rows = []
     print("| method | hand | object | converged | +collision-free | +self-collision-free | +force closure | feasible "
@@ -69,7 +72,7 @@ def main(argv=None):
                       f"| {row['planning_s']:.1f} (+{row['compile_s']:.1f}) |", flush=True)
     print(f"device: {device_description()}")
     write_results(args.out, "feasibility per level (run_sweep)", {"poses": args.poses, "hands": args.hands,
-                  "objects": args.objects, "methods": args.methods}, rows)
+                  "objects": args.objects, "methods": args.methods, "config": args.config}, rows)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Scan-like meshes: loader path and GPIS fidelity on procedural bowls and mugs (issue 12's targets).
 
-    python benchmarks/meshes.py [--samples 60,150,300] [--normal-weights 0,0.1] [--shapes bowl,mug]
-        [--sweep-poses 0] [--out FILE.json]
+    python benchmarks/meshes.py [--samples 60,150,300] [--normal-weights 0,0.1]
+        [--normal-targets unit,thickness] [--shapes bowl,mug] [--sweep-poses 0] [--out FILE.json]
 
 For each procedural shape (``gpis_jax.procedural``: a thin-walled bowl, a mug with a handle) and each
 variant of its file (``clean``; ``slivers``: 24 zero-volume sliver pairs added; ``off_centre``: the
@@ -9,15 +9,21 @@ slivers mesh moved 0.65 m off the origin; ``millimetre``: the slivers mesh writt
 with ``scale=0.001``), written as ``<shape>/<variant>/nontextured.stl`` the way dataset layouts name
 files, it loads the file as ``gpis-grasp`` does, fits the GPIS at each ``--samples`` count and
 each ``--normal-weights`` value (``[gpis] sample_normal_weight``: 0, the default, is plain
-farthest-point sampling; 0.1 samples both sides of thin walls) and measures it at 2,000 held-out surface samples (``gpis_jax.fidelity.fidelity_guard``, the same as
-``gpis-grasp gpis`` and every sweep). Rows: shape, variant, samples, the object name, the loader
+farthest-point sampling; 0.1 samples both sides of thin walls) and each ``--normal-targets`` value
+(``[gpis] normal_targets``: ``unit``, the default, is the paper's Eq. 10; ``thickness``, the
+``configs/thin_walls.toml`` value, fits walls thinner than the sample spacing by a parabola across
+them, ``gpis_jax.gpis.normal_scales``) and measures it at 2,000 held-out surface samples
+(``gpis_jax.fidelity.fidelity_guard``, the same as ``gpis-grasp gpis`` and every sweep). Rows:
+shape, variant, samples, normal weight and targets, the object name, the loader
 path (``closed`` / ``open`` / ``visibility``) and what cleaning removed, mean and max normal error
-(deg) and distance (mm), whether the fidelity guard passed. The built-in convex shapes (sphere, box,
+(deg) and distance (mm), whether the fidelity guard passed, the load + sample + fit time (s). The
+built-in convex shapes (sphere, box,
 teacan), exported and reloaded the same way, give the convex reference at the default 60 samples.
 
 ``--sweep-poses N`` (a perfect square, 0 to skip) adds sweeps of N poses on every shape, clean and
 with slivers, for each of ``--sweep-hands`` (default dora) (``planners.sweep.run_sweep``;
-``--sweep-samples`` GPIS points, default 150, sampled with ``--sweep-normal-weight``, default 0.1),
+``--sweep-samples`` GPIS points, default 150, sampled with ``--sweep-normal-weight``, default 0.1,
+fitted with ``--sweep-normal-targets``, default thin_walls' value),
 with each variant's rate at every level.
 
 Writes ``benchmarks/results/meshes-<device>-<date>.json`` unless ``--out`` is given.
@@ -45,10 +51,13 @@ from gpis_jax import procedural  # noqa: E402
 from gpis_jax.fidelity import fidelity_guard  # noqa: E402
 from gpis_jax.objects import make_object  # noqa: E402
 from gpis_jax.pipeline import fit_object  # noqa: E402
+from planners.config import load_config  # noqa: E402
 
 VARIANTS = ("clean", "slivers", "off_centre", "millimetre")
 CONVEX = ("sphere", "box", "teacan")
-COLUMNS = (("shape", "6s"), ("variant", "10s"), ("samples", "4d"), ("normal_weight", "4.2f"), ("loader_path", "10s"),
+THIN_WALLS_TARGETS = load_config("thin_walls").gpis.normal_targets
+COLUMNS = (("shape", "6s"), ("variant", "10s"), ("samples", "4d"), ("normal_weight", "4.2f"), ("normal_targets", "9s"),
+           ("loader_path", "10s"),
            ("normal_error_deg_mean", "6.2f"), ("normal_error_deg_max", "7.2f"), ("distance_mm_mean", "6.3f"),
            ("distance_mm_max", "6.2f"), ("within_thresholds", "1d"), ("fit_s", "5.2f"))
 
@@ -70,9 +79,11 @@ def write_variants(shape: procedural.ProceduralShape, folder: Path) -> dict:
     return out
 
 
-def measure(path: Path, scale, samples: int, normal_weight: float = 0.0, interior: str = "deepest") -> dict:
+def measure(path: Path, scale, samples: int, normal_weight: float = 0.0, interior: str = "deepest",
+            normal_targets: str = "unit") -> dict:
     """Load + fit ``path`` at ``samples`` points; the fidelity guard's numbers and the loader facts."""
-    config = gp.GPISConfig(num_samples=samples, sample_normal_weight=normal_weight, interior=interior)
+    config = gp.GPISConfig(num_samples=samples, sample_normal_weight=normal_weight, interior=interior,
+                           normal_targets=normal_targets)
     started = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -91,7 +102,7 @@ def measure(path: Path, scale, samples: int, normal_weight: float = 0.0, interio
 
 
 def sweep_rows(shape: str, paths: dict, hands: list, poses: int, samples: int, normal_weight: float,
-               interior: str = "deepest") -> list[dict]:
+               interior: str = "deepest", normal_targets: str = "unit") -> list[dict]:
     """One sweep per hand and per variant (clean, slivers) of ``shape``: the rate of every level."""
     import dataclasses
 
@@ -99,7 +110,8 @@ def sweep_rows(shape: str, paths: dict, hands: list, poses: int, samples: int, n
     from planners.sweep import run_sweep
 
     config = apply_overrides(Config(), poses=poses, samples=samples)
-    config = config.replace(gpis=dataclasses.replace(config.gpis, sample_normal_weight=normal_weight, interior=interior))
+    config = config.replace(gpis=dataclasses.replace(config.gpis, sample_normal_weight=normal_weight, interior=interior,
+                                                     normal_targets=normal_targets))
     rows = []
     for hand in hands:
         for variant in ("clean", "slivers"):
@@ -109,7 +121,7 @@ def sweep_rows(shape: str, paths: dict, hands: list, poses: int, samples: int, n
                 warnings.simplefilter("ignore")
                 summary = run_sweep(hand, str(path), config, scale=scale, progress=False).summary
             rows.append({"hand": hand, "object": shape, "variant": variant, "poses": poses, "samples": samples,
-                         "normal_weight": normal_weight, "interior": interior,
+                         "normal_weight": normal_weight, "interior": interior, "normal_targets": normal_targets,
                          "gpis_normal_error_deg_mean": summary["gpis_fidelity"]["normal_error_deg_mean"],
                          **{key: summary[key] for key in ("converged_rate", "collision_free_rate", "self_collision_free_rate",
                                                           "force_closure_rate", "feasible_rate")},
@@ -124,18 +136,23 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", default="60,150,300", help="comma-separated GPIS sample counts")
     parser.add_argument("--normal-weights", default="0,0.1", help="comma-separated [gpis] sample_normal_weight values")
+    parser.add_argument("--normal-targets", default=f"unit,{THIN_WALLS_TARGETS}",
+                        help="comma-separated [gpis] normal_targets values (default: the paper's and thin_walls')")
     parser.add_argument("--shapes", default="bowl,mug", help=f"comma-separated: {', '.join(procedural.PROCEDURAL_SHAPES)}")
     parser.add_argument("--convex", default=",".join(CONVEX), help="built-in convex references (empty: none)")
     parser.add_argument("--sweep-poses", type=int, default=0, help="sweeps of this many poses on every shape (0: none)")
     parser.add_argument("--sweep-hands", default="dora", help="comma-separated hands of those sweeps")
     parser.add_argument("--sweep-samples", type=int, default=150, help="GPIS samples of those sweeps")
     parser.add_argument("--sweep-normal-weight", type=float, default=0.1, help="[gpis] sample_normal_weight of those sweeps")
+    parser.add_argument("--sweep-normal-targets", default=THIN_WALLS_TARGETS, choices=list(gp.NORMAL_TARGETS),
+                        help="[gpis] normal_targets of those sweeps (default: thin_walls')")
     parser.add_argument("--interior", default="deepest", choices=["centre", "deepest", "medial"],
                         help="[gpis] interior of every fit and sweep")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     counts = parse_list(args.samples, int)
     weights = parse_list(args.normal_weights, float)
+    targets = parse_list(args.normal_targets)
     rows, sweeps = [], []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -149,28 +166,34 @@ def main(argv=None):
             shape_paths[name] = paths
             for variant, (path, scale) in paths.items():
                 for weight in weights:
-                    for samples in counts:
-                        rows.append({"shape": name, "variant": variant, "samples": samples, "normal_weight": weight,
-                                     "interior": args.interior, **measure(path, scale, samples, weight, args.interior)})
-                        print_row(rows[-1], COLUMNS)
+                    for target in targets:
+                        for samples in counts:
+                            rows.append({"shape": name, "variant": variant, "samples": samples, "normal_weight": weight,
+                                         "normal_targets": target, "interior": args.interior,
+                                         **measure(path, scale, samples, weight, args.interior, target)})
+                            print_row(rows[-1], COLUMNS)
         for name in parse_list(args.convex):
             path = folder / "convex" / name / "model.stl"
             path.parent.mkdir(parents=True)
             make_object(name).export(path)
             for weight in weights:
-                rows.append({"shape": name, "variant": "clean", "samples": 60, "normal_weight": weight,
-                             "interior": args.interior, **measure(path, None, 60, weight, args.interior)})
-                print_row(rows[-1], COLUMNS)
+                for target in targets:
+                    rows.append({"shape": name, "variant": "clean", "samples": 60, "normal_weight": weight,
+                                 "normal_targets": target, "interior": args.interior,
+                                 **measure(path, None, 60, weight, args.interior, target)})
+                    print_row(rows[-1], COLUMNS)
         if args.sweep_poses:
             for name, paths in shape_paths.items():
                 sweeps += sweep_rows(name, paths, parse_list(args.sweep_hands), args.sweep_poses, args.sweep_samples,
-                                     args.sweep_normal_weight, args.interior)
+                                     args.sweep_normal_weight, args.interior, args.sweep_normal_targets)
     device = jax.default_backend()
     out = args.out or f"benchmarks/results/meshes-{device}-{datetime.date.today().isoformat()}.json"
-    settings = {"samples": counts, "normal_weights": weights, "shapes": parse_list(args.shapes), "variants": list(VARIANTS),
+    settings = {"samples": counts, "normal_weights": weights, "normal_targets": targets, "shapes": parse_list(args.shapes),
+                "variants": list(VARIANTS),
                 "convex": parse_list(args.convex), "held_out_points": gp.GPISConfig().fidelity_points,
                 "sliver_pairs": 24, "sweep_poses": args.sweep_poses, "sweep_samples": args.sweep_samples,
-                "sweep_normal_weight": args.sweep_normal_weight, "sweep_hands": parse_list(args.sweep_hands), "interior": args.interior}
+                "sweep_normal_weight": args.sweep_normal_weight, "sweep_normal_targets": args.sweep_normal_targets,
+                "sweep_hands": parse_list(args.sweep_hands), "interior": args.interior}
     write_results(out, "procedural scan-like meshes: loader path and GPIS fidelity", settings, rows, sweeps=sweeps)
 
 

@@ -71,6 +71,18 @@ def suggested_samples(num_samples: int) -> int:
     return int(math.ceil(2.5 * num_samples / 10.0) * 10)
 
 
+def thin_wall_advice(config: gp.GPISConfig) -> str:
+    """The part of the fidelity warning naming the ``[gpis]`` thin-wall options that ``config`` leaves
+    off (``configs/thin_walls.toml`` sets them all), or "" when none is off."""
+    advice = [text for off, text in (
+        (config.sample_normal_weight == 0, "sample both sides: [gpis] sample_normal_weight = 0.1"),
+        (config.interior != "medial", 'place the interior sample inside the wall: [gpis] interior = "medial"'),
+        (config.normal_targets != "thickness", 'fit walls thinner than the sample spacing as such: '
+                                               '[gpis] normal_targets = "thickness"'),
+    ) if off]
+    return f"; for thin walls also {'; '.join(advice)}; all of them: --config thin_walls" if advice else ""
+
+
 def fidelity_guard(model: gp.GPIS, source, config: gp.GPISConfig = gp.GPISConfig(), *, warn: bool = True) -> dict:
     """Measure ``model`` at ``config.fidelity_points`` held-out surface samples of ``source`` and judge it.
 
@@ -99,11 +111,7 @@ def fidelity_guard(model: gp.GPIS, source, config: gp.GPISConfig = gp.GPISConfig
         message = (f"GPIS of '{source.name}' fits its object poorly at {stats['held_out_points']} held-out surface "
                    f"samples: {', '.join(excess)} (loader path: {source.loader_path}); grasps planned on it may miss "
                    f"the real surface. Fit more GPIS points: --samples {suggested_samples(config.num_samples)} "
-                   f"(now {config.num_samples}; [gpis] num_samples)"
-                   + ("; for thin walls also sample both sides: [gpis] sample_normal_weight = 0.1"
-                      if config.sample_normal_weight == 0 else "")
-                   + ("; and place the interior sample inside the wall: [gpis] interior = \"medial\"; "
-                      "all three: --config thin_walls" if config.interior != "medial" else ""))
+                   f"(now {config.num_samples}; [gpis] num_samples)" + thin_wall_advice(config))
         if warn:
             warnings.warn(message, stacklevel=2)
     return {**stats, "loader_path": source.loader_path,

@@ -34,6 +34,26 @@ error of the thin bowl 11.9 -> 6.9 deg, of the mug 14.8 -> 11.4 deg; of the bana
 (same sampling) 3.5 -> 0.7 deg. It is not the default yet because every published table was measured with
 ``"deepest"``. The normalisation (Eq. 9) uses the centre in every rule.
 
+Normal targets of thin walls (``[gpis] normal_targets``). With ``"unit"`` (Eq. 10, the paper) the
+targets are those of the signed distance, whose slope turns from -1 to +1 across a wall at its
+medial surface. A wall thinner than the spacing ``delta`` of the samples on one face
+(:func:`sample_spacing`; 4 mm walls, samples 17 mm apart on the 150-sample mug) asks the GP for
+that turn between samples it cannot place: on the mug the error at a held-out point grows with the
+distance to the nearest sample on its own face, and roughly doubles where a sample on the other
+face, a few millimetres away, is nearer (its extrapolated plane points the wrong way there).
+``"thickness"`` (beyond the paper) asks for a field the samples can carry: the signed distance with
+its ridge rounded to curvature ``1 / delta``. Across a wall of half-thickness ``h < delta`` that is
+a parabola, so each sample's normal target is scaled, ``y_i = [0, min(1, h_i / delta) n_i]``
+(:func:`normal_scales`; ``h_i`` the largest depth along its inward normal, :func:`half_thickness`),
+and the ``"medial"`` interior target is the parabola's minimum, ``-h^2 / (2 delta) / p_max``
+(:func:`rounded_depth`; ``-(h - delta / 2) / p_max`` in thicker material, which keeps unit normals).
+The zero level and the normal directions asked for are unchanged, and ``l / |dl/dp|`` stays a
+first-order distance, but ``l * p_max`` is no longer one near thin walls (smaller by up to ``h /
+delta``). Inside is judged by ``signed_distance`` (the mesh's, or a whole cloud's:
+:func:`cloud_signed_distance`). Measured at 2,000 held-out samples (``benchmarks/meshes.py``,
+``--config thin_walls``, 150 points): mean normal error of the mug 11.4 -> 8.2 deg (distance 0.80
+-> 0.52 mm), of the bowl 6.9 -> 3.6 deg; over eight sampling seeds the mug stays within 9.2 deg.
+
 The Gram matrix. With the gradient blocks, the paper's kernel gives a symmetric but indefinite
 ``K + sigma^2 I`` (Cholesky fails), so the fit uses an LU factorisation (partial pivoting, float64 on
 the host, whatever precision the caller computes in later) and reports the condition number. A
@@ -63,6 +83,7 @@ from .safe_math import fibonacci_sphere, safe_norm, safe_normalize
 from .samples import SurfaceSamples, validate_samples
 
 NUM_EXTERIOR_SAMPLES = 14  # Eq. 12
+NORMAL_TARGETS = ("unit", "thickness")  # [gpis] normal_targets (module docstring)
 # The weights of the indefinite system are large and of both signs, so the predictions cancel
 # heavily: every product with them is a full-precision ``precision.matmul`` (GPUs default to TF32).
 GRADIENT_FLOOR = 1e-6  # per metre: |dl/dp| below this is floored in the first-order distance
@@ -80,6 +101,7 @@ class GPISConfig:
     duplicate_tol: float = 1e-4  # points closer than this fraction of p_max are merged
     min_points: int = 10  # fewer surface points than this is an error
     interior: str = "deepest"  # interior sample (Eq. 11): "centre" (the paper: the centre, l = -1), "deepest" (the centre if inside, else a deep point by the samples; l = -1) or "medial" (as deepest, judged by the mesh, l = -depth/p_max: for thin walls)
+    normal_targets: str = "unit"  # normal targets of the surface samples (Eq. 10): "unit" (the paper: the outward unit normal) or "thickness" (beyond the paper, for thin walls: scaled by min(1, h/delta), h the half-thickness of the material behind the sample, delta the samples' spacing; the "medial" interior target rounded to match)
     sample_seed: int = 0  # seed of the surface sampling
     sample_normal_weight: float = 0.0  # farthest-point sampling distance^2 = |dp|^2 + (w p_max)^2 |dn|^2: w > 0 (e.g. 0.1) samples both sides of thin walls; 0: plain distance (the paper's even spread)
     mesh_components: str = "all"  # mesh cleaning keeps "all" non-debris connected pieces or only the "largest"
@@ -91,6 +113,8 @@ class GPISConfig:
         require(self.interior in ("centre", "deepest", "medial"), section,
                 f"interior must be 'centre', 'deepest' or 'medial', got {self.interior!r}")
         require(self.kernel in ("thin_plate", "rbf"), section, f"kernel must be 'thin_plate' or 'rbf', got {self.kernel!r}")
+        require(self.normal_targets in NORMAL_TARGETS, section,
+                f"normal_targets must be 'unit' or 'thickness', got {self.normal_targets!r}")
         require(self.num_samples >= self.min_points, section,
                 f"num_samples must be >= min_points = {self.min_points}, got {self.num_samples}")
         require(self.min_points >= 4, section, "min_points must be >= 4")
@@ -184,9 +208,11 @@ def _is_inside(candidates, points, normals, neighbours=3):
     return behind.all(axis=1)
 
 
-def _sample_signed_distance(points, normals):
-    """A signed distance (m, negative inside) judged from the samples alone: minus the distance to
-    the nearest sample where behind the tangent planes of the 3 nearest, else plus it."""
+def cloud_signed_distance(points, normals):
+    """A signed distance (m, negative inside) judged from an oriented cloud (m, 3) alone: minus the
+    distance to the nearest point where behind the tangent planes of the 3 nearest, else plus it.
+    Good where the points are dense next to the walls (a scan's whole cloud); from a few training
+    samples it misjudges thin walls (their nearest samples lie centimetres away)."""
     tree = scipy.spatial.cKDTree(points)
 
     def signed_distance(candidates):
@@ -201,6 +227,50 @@ def _inward_candidates(points, normals, depths):
     return (points[:, None, :] - depths[None, :, None] * normals[:, None, :]).reshape(-1, 3)
 
 
+def inward_depths(points, normals, p_max, signed_distance):
+    """Along every sample's inward normal: the candidates ``p_i - t n_i`` (m k, 3) m, ``t`` from 0.2% to
+    30% of ``p_max`` (k = 30, geometric, so that a 3 mm wall has some), and their depth inside the
+    object ``-signed_distance`` (m, k) m (negative outside)."""
+    candidates = _inward_candidates(points, normals, np.geomspace(0.002, 0.3, 30) * p_max)
+    return candidates, -np.asarray(signed_distance(candidates), dtype=np.float64).reshape(len(points), -1)
+
+
+def half_thickness(points, normals, p_max, signed_distance):
+    """The half-thickness ``h_i`` (m,) m of the material behind each sample: the largest depth along its
+    inward normal (the radius of the largest ball inside there, reached at the medial surface; half
+    the wall for a wall), 0 where no candidate is inside."""
+    return np.maximum(inward_depths(points, normals, p_max, signed_distance)[1].max(axis=1), 0.0)
+
+
+def sample_spacing(points, normals, neighbours: int = 16):
+    """The spacing ``delta`` (m) of the samples on each face: the median distance from a sample to the
+    nearest one facing the same way (``n_i . n_j > 0``; so the other face of a thin wall does not
+    count) among its ``neighbours`` nearest; 0 if none has such a neighbour."""
+    k = min(neighbours, len(points) - 1)
+    distance, index = scipy.spatial.cKDTree(points).query(points, k=k + 1)
+    same_face = np.einsum("mi,mki->mk", normals, normals[index[:, 1:]]) > 0
+    nearest = np.where(same_face, distance[:, 1:], np.inf).min(axis=1)
+    return float(np.median(nearest[np.isfinite(nearest)])) if np.isfinite(nearest).any() else 0.0
+
+
+def rounded_depth(depth, spacing):
+    """The target depth (m, >= 0) of ``normal_targets = "thickness"`` at a medial point ``depth`` (m)
+    inside: the signed distance with its ridge rounded to curvature ``1 / spacing`` (m), i.e.
+    ``depth^2 / (2 spacing)`` up to ``depth = spacing`` (the minimum of the parabola across a wall),
+    ``depth - spacing / 2`` beyond (see the module docstring)."""
+    depth = np.asarray(depth, dtype=np.float64)
+    return np.where(depth <= spacing, depth**2 / (2.0 * spacing), depth - 0.5 * spacing)
+
+
+def normal_scales(points, normals, p_max, spacing, signed_distance):
+    """``normal_targets = "thickness"``: the scale (m,) of each sample's normal target (Eq. 10),
+    ``min(1, h_i / spacing)`` (:func:`half_thickness`; ``spacing`` m, :func:`sample_spacing`); all 1
+    when ``spacing`` is 0 (no two samples face the same way: nothing to compare a thickness with)."""
+    if spacing <= 0:
+        return np.ones(len(points))
+    return np.minimum(1.0, half_thickness(points, normals, p_max, signed_distance) / spacing)
+
+
 def interior_point(points, normals, centre, p_max, rule: str = "deepest", signed_distance=None):
     """The interior training sample (Eq. 11) and its target ``l``; see the module docstring.
 
@@ -209,7 +279,7 @@ def interior_point(points, normals, centre, p_max, rule: str = "deepest", signed
       centre: (3,) the cloud centre (m); p_max: the normalisation scale (m).
       rule: ``"centre"`` (the paper), ``"deepest"`` or ``"medial"``.
       signed_distance: ``"medial"`` only: ``f(points (k, 3)) -> (k,)`` metres, negative inside (the
-        mesh's exact one); None: judged from the samples.
+        mesh's exact one, or :func:`cloud_signed_distance` of a whole cloud); None: judged from the samples.
 
     Returns:
       ``(interior (3,) m, target l)``: -1, except ``-depth / p_max`` for ``"medial"``.
@@ -227,21 +297,25 @@ def interior_point(points, normals, centre, p_max, rule: str = "deepest", signed
         clearance, _ = scipy.spatial.cKDTree(points).query(candidates)
         return candidates[np.argmax(clearance)], -1.0
     if signed_distance is None:
-        signed_distance = _sample_signed_distance(points, normals)
+        signed_distance = cloud_signed_distance(points, normals)
     centre_depth = -float(np.asarray(signed_distance(centre[None]))[0])
     if centre_depth > 0:
         return centre, -centre_depth / p_max
-    candidates = _inward_candidates(points, normals, np.geomspace(0.002, 0.3, 30) * p_max)
-    depth = -np.asarray(signed_distance(candidates), dtype=np.float64)
+    candidates, depth = inward_depths(points, normals, p_max, signed_distance)
+    depth = depth.reshape(-1)
     if not (depth > 0).any():  # nothing found inside (an open sheet): the centre, a small depth
         return centre, -float(np.min(scipy.spatial.cKDTree(points).query(centre[None])[0])) / p_max
     best = int(np.argmax(depth))
     return candidates[best], -float(depth[best]) / p_max
 
 
-def training_set(samples: SurfaceSamples, interior_rule: str = "deepest", signed_distance=None):
+def training_set(samples: SurfaceSamples, interior_rule: str = "deepest", signed_distance=None,
+                 normal_targets: str = "unit"):
     """Normalise (Eq. 9) and add the interior (Eq. 11, :func:`interior_point`) and exterior (Eq. 12) samples.
 
+    ``normal_targets``: ``"unit"`` (Eq. 10: ``y_i = [0, n_i]``) or ``"thickness"``
+    (:func:`normal_scales`, the ``"medial"`` target by :func:`rounded_depth`; inside judged by
+    ``signed_distance``, None: from the samples).
     Returns ``(x (N,3), y (N,4), centre (3,), p_max, interior (3,))``, float64 numpy.
     """
     points = np.asarray(samples.points, dtype=np.float64)
@@ -249,8 +323,15 @@ def training_set(samples: SurfaceSamples, interior_rule: str = "deepest", signed
     centre = points.mean(axis=0)
     p_max = float(scipy.spatial.distance.pdist(points).max())
     interior, interior_value = interior_point(points, normals, centre, p_max, interior_rule, signed_distance)
+    normal_scale = np.ones(len(points))
+    if normal_targets == "thickness":
+        inside = cloud_signed_distance(points, normals) if signed_distance is None else signed_distance
+        spacing = sample_spacing(points, normals)
+        normal_scale = normal_scales(points, normals, p_max, spacing, inside)
+        if interior_rule == "medial" and spacing > 0:  # its target is a depth, -depth / p_max: round it too
+            interior_value = -float(rounded_depth(-interior_value * p_max, spacing)) / p_max
     x_surface = (points - centre) / p_max
-    y_surface = np.concatenate([np.zeros((len(points), 1)), normals], axis=1)
+    y_surface = np.concatenate([np.zeros((len(points), 1)), normal_scale[:, None] * normals], axis=1)
     outside = exterior_directions()
     x = np.concatenate([x_surface, ((interior - centre) / p_max)[None], outside])
     y = np.concatenate(
@@ -274,12 +355,13 @@ def fit(points, normals, config: GPISConfig = GPISConfig(), where: str = "point 
     float64. The returned model holds float64 arrays; call ``.astype(jnp.float32)`` for speed.
     ``signed_distance`` (points (k, 3) m -> (k,) m, negative inside; e.g. a
     :class:`~gpis_jax.mesh_distance.MeshDistance` of the object's mesh) places the interior sample
-    (:func:`interior_point`); None judges inside from the samples.
+    (:func:`interior_point`) and, with ``config.normal_targets = "thickness"``, measures the thickness
+    behind each sample (:func:`normal_scales`); None judges inside from the samples.
     """
     samples, info = validate_samples(
         points, normals, min_points=config.min_points, duplicate_tol=config.duplicate_tol, where=where
     )
-    x, y, centre, p_max, interior = training_set(samples, config.interior, signed_distance)
+    x, y, centre, p_max, interior = training_set(samples, config.interior, signed_distance, config.normal_targets)
     with _float64():
         kernel = make_kernel(config, x)
         gram = np.asarray(jax.jit(_gram)(jax.tree_util.tree_map(jnp.asarray, kernel), jnp.asarray(x)))

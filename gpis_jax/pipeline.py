@@ -25,18 +25,30 @@ class FittedObject(NamedTuple):
     source: object
 
 
+def inside_test(source, config: gp.GPISConfig = gp.GPISConfig()):
+    """The signed distance (points (k, 3) m -> (k,) m, negative inside) that ``interior = "medial"``
+    and ``normal_targets = "thickness"`` judge inside by: the mesh's exact one
+    (:class:`~gpis_jax.mesh_distance.MeshDistance`), or for a cloud the one of all its points
+    (:func:`~gpis_jax.gpis.cloud_signed_distance`; far denser than the training samples, so thin walls
+    are resolved); None when neither option is on."""
+    if config.interior != "medial" and config.normal_targets != "thickness":
+        return None
+    if source.mesh is None:
+        return gp.cloud_signed_distance(source.points, source.normals)
+    return MeshDistance(source.mesh, name=source.name)
+
+
 def fit_object(object_spec, config: gp.GPISConfig = gp.GPISConfig(), *, scale: float | None = None,
                name: str | None = None) -> FittedObject:
     """Load ``object_spec`` (a built-in name or a mesh/cloud path; ``name`` overrides the name it goes
     by, ``config.mesh_components`` picks the mesh pieces kept), sample ``config.num_samples`` surface
-    points with ``config.sample_seed`` and fit the GPIS (``interior = "medial"``: its interior sample
-    placed by the mesh's exact signed distance when there is a mesh; errors: see ``load_object``, ``fit``). An object
+    points with ``config.sample_seed`` and fit the GPIS (``interior = "medial"`` and ``normal_targets =
+    "thickness"`` judge inside by :func:`inside_test`; errors: see ``load_object``, ``fit``). An object
     that looks like millimetres (``scale`` None, largest extent > 2 m) is refused here, not merely
     warned about: a grasp plan on it would be meaningless (pass ``scale=0.001``, or ``scale=1``)."""
     source = load_object(object_spec, scale=scale, name=name, components=config.mesh_components, unit_check="error")
     samples = sample_surface(source, count=config.num_samples, seed=config.sample_seed,
                              normal_weight=config.sample_normal_weight)
-    medial = config.interior == "medial" and source.mesh is not None
-    inside = MeshDistance(source.mesh, name=source.name) if medial else None  # the "medial" interior's exact test
-    model, report = gp.fit(samples.points, samples.normals, config, where=source.name, signed_distance=inside)
+    model, report = gp.fit(samples.points, samples.normals, config, where=source.name,
+                           signed_distance=inside_test(source, config))
     return FittedObject(model, report, samples, source)

@@ -297,7 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--name", default=None, help="object name in the results (default: the file stem, or its folder for generic stems)")
     sweep.add_argument("--method", choices=("attractor", "baseline"), default="attractor")
     sweep.add_argument("--max-steps", type=int, default=None, help="override [planner] max_steps")
-    sweep.add_argument("--attempts", type=int, default=None, help="starts per grid pose, palm rolls (default: [grid] attempts = 8; 1: the paper)")
+    sweep.add_argument("--attempts", type=int, default=None, help="starts per grid pose, palm rolls (default: [grid] attempts = 16; 1: the paper)")
     sweep.add_argument("--retry", default=None, help="which attempts plan: all, failed (only poses without a feasible grasp yet) or auto (default: [grid] retry)")
     sweep.add_argument("--float64", action="store_true", help="plan in float64 (default float32)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -42,7 +42,7 @@ class PlannerConfig:
     surface_tol: float = 0.001  # converged: every attractor within this of the GPIS zero level (m)
     collision_gain: float = 0.5  # link-object clearance task: share of a violation corrected per step (0: off, the paper)
     link_clearance: float = 0.004  # clearance the non-fingertip links keep from the GPIS surface (m)
-    tip_clearance: float = -0.0015  # fingertip (distal) links may sink at most this deep, the pads touching (m; negative: inside)
+    tip_clearance: float = -0.0005  # fingertip (distal) links may sink at most this deep, the pads touching (m; negative: inside)
     clearance_weight: float = 1.0  # weight of an active clearance row against the fingertip task's rows (least squares)
     self_collision_gain: float = 0.5  # link-link clearance task: share of a violation corrected per step (0: off, the paper)
     self_clearance: float = 0.002  # clearance kept between links of different fingers / the palm (m)
@@ -138,7 +138,7 @@ class GridConfig:
     up: str = "narrow"  # palm up axis (the fingers' direction): "polar" (the paper: along e_phi) or "narrow" (across the object's narrowest extent seen from the palm)
     roll: float = 0.0  # extra rotation of the palm about its approach axis (rad)
     standoff_margin: float = 0.0  # added to the reach rule's palm distance (m)
-    attempts: int = 8  # starts per grid point, the palm turned about its approach axis in 360/attempts deg steps, spread-first order (planners/grid.py); the best grasp is kept (1: the paper)
+    attempts: int = 16  # starts per grid point, the palm turned about its approach axis in 360/attempts deg steps, spread-first order (planners/grid.py); the best grasp is kept (1: the paper)
     retry: str = "auto"  # which attempts plan: "all" (every attempt of every point, one batch), "failed" (attempt k only where attempts 0..k-1 found no feasible grasp; rounds), "auto" ("failed" on a CPU, "all" on a GPU/TPU); planners/attempts.py
 
     def validate(self, section: str = "grid") -> None:

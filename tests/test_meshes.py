@@ -292,8 +292,9 @@ def test_fidelity_guard_warns_on_a_poor_fit_and_passes_a_good_one(files):
 
 def test_thin_bowl_fits_within_10_deg_at_150_samples_with_its_interior_sample_in_the_wall(files):
     """Issue 12's target on the thin bowl with ``--config thin_walls`` (150 samples, ``[gpis] interior =
-    "medial"``, ``sample_normal_weight = 0.1``): mean normal error at held-out samples <= 10 deg; the
-    interior sample (Eq. 11) lies inside the wall (the mesh's exact test), at l = -depth / p_max; the
+    "medial"``, ``sample_normal_weight = 0.1``, ``normal_targets = "thickness"``): mean normal error at
+    held-out samples <= 10 deg; the interior sample (Eq. 11) lies inside the wall (the mesh's exact
+    test), at the rounded depth of the thickness targets, -rounded_depth(depth, delta) / p_max; the
     paper's rule (the centre, in the bowl's cavity, at l = -1) fits worse."""
     config = load_config("thin_walls").gpis
     fitted = fit_object(str(files["bowl", "clean"]), config)
@@ -303,12 +304,39 @@ def test_thin_bowl_fits_within_10_deg_at_150_samples_with_its_interior_sample_in
     interior = np.asarray(fitted.model.interior, float)
     depth = -float(mesh(interior[None])[0])
     assert depth > 0
+    spacing = gp.sample_spacing(fitted.samples.points, fitted.samples.normals)
+    target = -float(gp.rounded_depth(depth, spacing)) / float(fitted.model.scale)
+    assert spacing > 2 * depth  # a wall far thinner than the sample spacing: its parabola, not -depth
     x = (interior - np.asarray(fitted.model.centre)) / float(fitted.model.scale)
-    assert float(gp.mean_normalized(fitted.model, jnp.asarray(x))[0]) == pytest.approx(-depth / float(fitted.model.scale), abs=2e-3)
+    assert float(gp.mean_normalized(fitted.model, jnp.asarray(x))[0]) == pytest.approx(target, abs=2e-3)
     paper = dataclasses.replace(config, interior="centre")
     paper_fit = fit_object(str(files["bowl", "clean"]), paper)
     assert mesh(np.asarray(paper_fit.model.interior, float)[None])[0] > 0  # the centre is outside the bowl
     assert fidelity_guard(paper_fit.model, paper_fit.source, paper, warn=False)["normal_error_deg_mean"] > check["normal_error_deg_mean"] + 2
+
+
+def test_mug_fits_within_10_deg_at_150_samples_with_thickness_normal_targets(files):
+    """Issue 12's target on the mug with ``--config thin_walls``: mean normal error at held-out samples
+    <= 10 deg, clean and moved off the origin (another draw of the samples), with 150 samples; the
+    paper's unit normal targets (Eq. 10) with the same samples miss it: its 4 mm walls are far thinner
+    than the samples' spacing on a face, so their normal targets are scaled down (a parabola across
+    the wall, ``gpis_jax.gpis.normal_scales``) while the solid handle keeps more."""
+    config = load_config("thin_walls").gpis
+    assert config.normal_targets == "thickness" and config.num_samples == 150
+    fits = {variant: fit_object(str(files["mug", variant]), config) for variant in ("clean", "offset")}
+    for variant, fitted in fits.items():
+        check = fidelity_guard(fitted.model, fitted.source, config, warn=False)
+        assert check["normal_error_deg_mean"] <= 10.0 and check["distance_mm_mean"] < 1.0, (variant, check)
+        assert (fitted.report.num_surface, fitted.report.num_training) == (150, 165)
+    unit = dataclasses.replace(config, normal_targets="unit")
+    plain = fit_object(str(files["mug", "clean"]), unit)
+    np.testing.assert_array_equal(plain.samples.points, fits["clean"].samples.points)
+    assert fidelity_guard(plain.model, plain.source, unit, warn=False)["normal_error_deg_mean"] > 10.0
+    points, normals = fits["clean"].samples
+    spacing = gp.sample_spacing(points, normals)
+    scales = gp.normal_scales(points, normals, float(fits["clean"].model.scale), spacing, MeshDistance(fits["clean"].source.mesh))
+    handle = points[:, 0] > 0.05  # the handle's tube (5.5 mm radius) beyond the wall
+    assert 0.01 < spacing < 0.03 and np.median(scales[~handle]) < 0.15 < np.median(scales[handle]) <= 1.0
 
 
 def test_fidelity_guard_is_written_into_results_json(files, tmp_path):

@@ -19,7 +19,7 @@ from planners.cli import main
 from planners.config import Config, GridConfig, PlannerConfig
 from planners.sweep import SWEEP_FILES, run_sweep, write_sweep
 
-# One start per grid point here (400 rows, not 1,600): the default 4 attempts are tested on small grids.
+# One start per grid point here (400 rows, not 6,400): the default 16 attempts are tested on small grids.
 FULL_GRID = Config(grid=GridConfig(attempts=1), planner=PlannerConfig(max_steps=25))
 # One small config for the other tests, so that they share one compilation (the CLI test too:
 # --poses 9 --max-steps 60 gives the same config).

@@ -68,8 +68,10 @@ def test_other_gains_reuse_the_compiled_plan(sphere, compiles_during):
     states = pl.initial_states(problem, *poses, other)
     for _ in range(other.max_steps):
         states = reference(states)
+    # float64, 60 steps: rounding differences (traced vs folded constants) grow along the trajectory
+    # (about 5e-9 here); a gain that did not act would differ by ~1e-3
     for a, b in zip(jax.tree_util.tree_leaves(second), jax.tree_util.tree_leaves(states)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-7, atol=1e-7)
 
 
 def test_traced_config_plan_equals_python_loop_of_plan_step_with_the_plain_config(sphere):
@@ -77,14 +79,16 @@ def test_traced_config_plan_equals_python_loop_of_plan_step_with_the_plain_confi
     config's numbers as compile-time constants: the same trajectory up to float rounding."""
     problem, grid = sphere
     poses = (grid.palm_pos[4:8], grid.palm_rot[4:8])
-    planned, _ = pl.plan(problem, *poses, CONFIG, chunk_steps=25, compact=False)
-    step = jax.jit(lambda s: jax.vmap(lambda x: pl.plan_step(x, problem, CONFIG)[0])(s))
-    states = pl.initial_states(problem, *poses, CONFIG)
-    for _ in range(CONFIG.max_steps):
+    # 30 steps: further on, a flip of a discrete worst-point pick (below) can move a pose by ~1e-4
+    config = dataclasses.replace(CONFIG, max_steps=30)
+    planned, _ = pl.plan(problem, *poses, config, chunk_steps=15, compact=False)
+    step = jax.jit(lambda s: jax.vmap(lambda x: pl.plan_step(x, problem, config)[0])(s))
+    states = pl.initial_states(problem, *poses, config)
+    for _ in range(config.max_steps):
         states = step(states)
     np.testing.assert_array_equal(np.asarray(planned.reason), np.asarray(states.reason))
     np.testing.assert_array_equal(np.asarray(planned.steps), np.asarray(states.steps))
-    # constants fold and a while_loop body fuses differently from a lone jitted step; over 60 steps the
+    # constants fold and a while_loop body fuses differently from a lone jitted step; over the steps the
     # discrete worst-point picks of the clearance rows amplify last-bit differences to ~1e-7 (as in
     # test_planner.assert_states_close); a wrong gain or a mixed-up pose differs by orders more.
     # best_residual/best_step are left out: a hysteresis record (updated when the residual drops below

@@ -63,7 +63,9 @@ SCRIPT = textwrap.dedent("""
                "pairs": [p["object"] for p in summary["pairs"]]}, open(out / "resume.json", "w"))
 """)
 
-FIELDS = ("reason", "steps", "feasible", "converged", "q", "palm_pos", "palm_rot", "attractors", "quality")
+
+OUTCOMES = ("reason", "steps", "feasible", "converged")
+NUMBERS = ("q", "palm_pos", "palm_rot", "attractors", "quality")
 
 
 def _ball(path: Path) -> None:
@@ -83,17 +85,24 @@ def sharded(tmp_path_factory):
 
 def _arrays(directory: Path) -> dict:
     with np.load(directory / "grasps.npz") as arrays:
-        return {name: arrays[name] for name in FIELDS}
+        return {name: arrays[name] for name in OUTCOMES + NUMBERS}
 
 
-def _assert_same_plans(one: dict, other: dict, where: str) -> None:
-    """The same outcome pose for pose; the numbers equal up to rounding that 60 planning steps amplify
-    (measured ~1e-3 rad at most on these spheres: batch sizes vectorise differently, see
-    planners/batching.py); a pose mixed up with another differs by orders more."""
-    for field in ("reason", "steps", "feasible", "converged"):
-        np.testing.assert_array_equal(one[field], other[field], err_msg=f"{where} {field}")
-    for field in ("q", "palm_pos", "palm_rot", "attractors", "quality"):
-        np.testing.assert_allclose(one[field], other[field], rtol=0, atol=1e-2, err_msg=f"{where} {field}")
+def _assert_same_plans(one: dict, other: dict, where: str, max_flips: int = 1) -> None:
+    """The same outcome pose for pose, but for at most ``max_flips`` poses; the numbers of the others
+    equal up to rounding that 60 planning steps amplify (measured ~1e-3 rad on these spheres, 0.035 rad
+    on a pose next to a flipped one: batch sizes vectorise differently, see planners/batching.py); a pose
+    mixed up with another differs by a palm position of centimetres and angles of tenths of a radian. The flips: a pose that ends right at a stopping threshold can end converged in one
+    run and stalled in the other from the same rounding (measured: 1 of these 32 poses with the
+    default 0.5 mm fingertip clearance, none with 1.5 mm), so the runs are identical up to float
+    rounding, not bit for bit (README, "Many objects")."""
+    same = np.ones(np.shape(one["reason"]), bool)
+    for field in OUTCOMES:
+        same &= np.asarray(one[field] == other[field])
+    assert (~same).sum() <= max_flips, f"{where}: poses {np.flatnonzero(~same)} ended differently"
+    for field in NUMBERS:  # joint angles, rotations: 0.035 rad measured next to a flipped pose; metres: 1e-2
+        atol = 5e-2 if field in ("q", "palm_rot") else 1e-2
+        np.testing.assert_allclose(one[field][same], other[field][same], rtol=0, atol=atol, err_msg=f"{where} {field}")
 
 
 def test_sharded_sweep_equals_the_single_device_sweep_pose_for_pose(sharded):

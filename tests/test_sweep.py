@@ -157,7 +157,7 @@ def test_cli_sweep_writes_three_files(tmp_path, capsys):
     assert main(["sweep", "--hand", "dora", "--object", "sphere", "--poses", "9", "--max-steps", "60", "--quiet", "--out", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == sorted(SWEEP_FILES)
     rows = json.loads((out / "results.json").read_text())["timing"]["rows_planned"]  # on a CPU: retry "failed"
-    assert f"dora x sphere (attractor, 9 poses, up to 8 starts each, {rows} planned)" in capsys.readouterr().out
+    assert f"dora x sphere (attractor, 9 poses, up to {Config().grid.attempts} starts each, {rows} planned)" in capsys.readouterr().out
     assert main(["sweep", "--hand", "dora", "--object", "sphere", "--poses", "4", "--quiet", "--out", str(out)]) == 2
     assert "--force" in capsys.readouterr().err
 

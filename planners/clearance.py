@@ -4,8 +4,9 @@ The paper's IK (Eq. 21) moves only the fingertips; nothing keeps the other links
 or the fingers out of each other. Here both become extra rows of the primary task, for ONE pose.
 
 Geometry. Link-object: surface sample points of every colliding link geom
-(:func:`hands.kinematics.sample_body_points`, about ``CLEARANCE_POINT_SPACING`` apart; a coarser set
-than the evaluation's link points, since every point costs one GPIS evaluation per step). Points on
+(:func:`hands.kinematics.sample_body_points`, about ``CLEARANCE_POINT_SPACING`` apart, a coarser set
+than the evaluation's link points since every point costs one GPIS evaluation per step, and a finer
+one, ``TIP_CLEARANCE_POINT_SPACING``, on the fingertip bodies). Points on
 the fingertip (distal) bodies, whose pads are meant to touch, must only not sink deeper than
 ``-tip_clearance``; the other links keep ``link_clearance`` away. Link-link: the spheres of :mod:`hands.collision`, which
 cover every colliding link geom. Frames: world; units: metres; velocities are per planning step,
@@ -49,11 +50,22 @@ from .config import PlannerConfig
 
 CLEARANCE_POINT_SPACING = 0.02  # m between the link-object clearance points
 CLEARANCE_POINTS_PER_GEOM = 24  # at most this many per geom
+TIP_CLEARANCE_POINT_SPACING = 0.01  # m between the clearance points of the fingertip (distal) bodies
+TIP_CLEARANCE_POINTS_PER_GEOM = 64  # at most this many per fingertip geom
 
 
 def clearance_points(hand) -> BodyPoints:
-    """The link-object clearance points of ``hand`` (module docstring), host side."""
-    return sample_body_points(hand, CLEARANCE_POINT_SPACING, CLEARANCE_POINTS_PER_GEOM)
+    """The link-object clearance points of ``hand`` (module docstring), host side: every link's at
+    ``CLEARANCE_POINT_SPACING``, the fingertip bodies' at the finer ``TIP_CLEARANCE_POINT_SPACING``
+    (the pads touch the object, so their points decide how deep they sink; on the Dora pad, 63 x 30
+    mm, the coarse set missed its side edges, which then sank 1-3 mm)."""
+    links = sample_body_points(hand, CLEARANCE_POINT_SPACING, CLEARANCE_POINTS_PER_GEOM)
+    tips = sample_body_points(hand, TIP_CLEARANCE_POINT_SPACING, TIP_CLEARANCE_POINTS_PER_GEOM)
+    keep_links = ~fingertip_mask(hand.mj_model, hand.tip_body_ids, np.asarray(links.body))
+    keep_tips = fingertip_mask(hand.mj_model, hand.tip_body_ids, np.asarray(tips.body))
+    return BodyPoints(offset=np.concatenate([np.asarray(links.offset)[keep_links], np.asarray(tips.offset)[keep_tips]]),
+                      body=tuple(int(b) for b in np.asarray(links.body)[keep_links]) +
+                      tuple(int(b) for b in np.asarray(tips.body)[keep_tips]))
 
 
 class ClearanceLayout(NamedTuple):

@@ -44,6 +44,7 @@ class PlannerConfig:
     link_clearance: float = 0.004  # clearance the non-fingertip links keep from the GPIS surface (m)
     tip_clearance: float = -0.0005  # fingertip (distal) links may sink at most this deep, the pads touching (m; negative: inside)
     clearance_weight: float = 1.0  # weight of an active clearance row against the fingertip task's rows (least squares)
+    clearance_tol: float = 0.0003  # converged also needs every link-object clearance row's violation (required minus actual clearance) below this (m; inf: the paper's test alone)
     self_collision_gain: float = 0.5  # link-link clearance task: share of a violation corrected per step (0: off, the paper)
     self_clearance: float = 0.002  # clearance kept between links of different fingers / the palm (m)
     attractor_spacing: float = 1.0  # attractors of different fingers keep this many fingertip widths apart (0: off, the paper)
@@ -76,6 +77,7 @@ class PlannerConfig:
         require(self.attractor_init in ("centre", "pad_normal", "opposed"), section, f"attractor_init must be 'centre', 'pad_normal' or 'opposed', got {self.attractor_init!r}")
         require(self.max_steps >= 1, section, "max_steps must be >= 1")
         require(self.tip_clearance <= self.link_clearance, section, "tip_clearance must be <= link_clearance")
+        require(self.clearance_tol > 0, section, f"clearance_tol must be > 0 (inf: off), got {self.clearance_tol}")
         for name in ("alpha", "beta", "k_tan", "k_nml", "collision_gain", "link_clearance", "clearance_weight", "self_collision_gain",
                      "self_clearance", "attractor_spacing", "k_spacing", "opposition_gain"):
             require(getattr(self, name) >= 0, section, f"{name} must be >= 0")

@@ -12,11 +12,14 @@ One planning step for ONE initial palm pose (Sec. III-D3, Fig. 6):
 
 Termination, recorded per pose as ``reason``: ``CONVERGED`` (every finger within ``position_tol``
 of its attractor, its normal within ``normal_tol_deg`` of ``-n_att``, and every attractor within
-``surface_tol`` of the zero level), ``STALLED`` (the hand and the attractors moved less than
+``surface_tol`` of the zero level; with the link-object clearance task on, beyond the paper, also every
+clearance row's violation below ``clearance_tol``: a plan is not done while a link, a fingertip pad
+included, is still being pushed out of the object), ``STALLED`` (the hand and the attractors moved less than
 ``stall_distance`` net over the last ``stall_steps`` steps: a local minimum, Sec. III-D3; measuring
 the net motion over a window also catches plans that chatter in place, e.g. against a joint limit)
 ``NO_PROGRESS`` (with ``give_up_steps > 0``: 300 by default, 0 = off in ``configs/paper.toml``; the pose's convergence residual
-``r = max_i max(position_error_i / position_tol, normal_error_i / normal_tol, surface_error_i / surface_tol)``,
+``r = max_i max(position_error_i / position_tol, normal_error_i / normal_tol, surface_error_i / surface_tol)``
+(and ``max_g violation_g / clearance_tol`` over the clearance rows when they are on),
 which is < 1 exactly when the convergence test passes, has not fallen below ``give_up_ratio`` times its
 best value so far for ``give_up_steps`` steps: a pose that still moves, so is not ``STALLED``, but gets
 no closer to converging; counted as a failure like ``MAX_STEPS``, which it anticipates)
@@ -267,11 +270,14 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
     residual = jnp.max(jnp.maximum(jnp.maximum(position_error / config.position_tol,
                                                normal_error / jnp.deg2rad(config.normal_tol_deg)),
                                    surface_error / config.surface_tol))
-    progressed = residual < config.give_up_ratio * state.best_residual
 
     rows = None
     if config.enabled("collision_gain") or config.enabled("self_collision_gain"):
         rows = clearance_rows(hand, problem.clearance_points, problem.spheres, gpis, state.palm_pos, state.palm_rot, state.q, config)
+        if rows.object_violation.shape[0]:  # beyond the paper: the links must be clear too (clearance_tol)
+            converged = converged & jnp.all(rows.object_violation < config.clearance_tol)
+            residual = jnp.maximum(residual, jnp.max(rows.object_violation) / config.clearance_tol)
+    progressed = residual < config.give_up_ratio * state.best_residual
     palm_target = gpis.interior if config.palm_target == "interior" else gpis.centre
     velocity = ik_velocity(
         hand_jac, deviation, tip_pos, tip_normal,

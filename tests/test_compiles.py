@@ -102,10 +102,11 @@ def test_traced_config_plan_equals_python_loop_of_plan_step_with_the_plain_confi
 
 def test_compaction_changes_no_result(sphere, monkeypatch):
     problem, grid = sphere
-    config = PlannerConfig(max_steps=300, give_up_steps=40, give_up_ratio=1.0)  # poses finish at many steps
+    config = PlannerConfig(max_steps=300, give_up_steps=40, give_up_ratio=1.0)
     monkeypatch.setattr(pl, "COMPACT_FACTOR", 2)
-    compacted, timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, config, chunk_steps=20, min_rows=1)
-    whole, whole_timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, config, chunk_steps=20, compact=False)
+    # the poses of this grid converge between steps 19 and 22: chunks of one step see them finish apart
+    compacted, timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, config, chunk_steps=1, min_rows=1)
+    whole, whole_timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, config, chunk_steps=1, compact=False)
     assert len(timing["buckets"]) > 1 and timing["buckets"][-1] < len(grid.palm_pos)  # it did compact
     assert whole_timing["buckets"] == [len(grid.palm_pos)] and timing["pose_steps"] < whole_timing["pose_steps"]
     np.testing.assert_array_equal(np.asarray(compacted.reason), np.asarray(whole.reason))
@@ -115,7 +116,7 @@ def test_compaction_changes_no_result(sphere, monkeypatch):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-8, atol=1e-9)
     # a compaction floor of the whole batch (what a GPU's automatic floor does to a small grid) keeps one
     # shape: the very program of compact=False, so the same numbers bit for bit and no new compile
-    floored, floored_timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, config, chunk_steps=20,
+    floored, floored_timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, config, chunk_steps=1,
                                       min_rows=len(grid.palm_pos))
     assert floored_timing["buckets"] == [len(grid.palm_pos)] and floored_timing["compiles"] == 0
     for a, b in zip(jax.tree_util.tree_leaves(floored), jax.tree_util.tree_leaves(whole)):

@@ -15,7 +15,7 @@ from planners import attractors as att
 from planners.clearance import clearance_points, clearance_rows
 from planners.config import Config, GridConfig, PlannerConfig, apply_overrides, load_config, shipped_config
 from planners.grid import palm_grid
-from planners.planner import initial_states, make_problem, plan_step
+from planners.planner import CONVERGED, initial_states, make_problem, plan_step
 from planners.quality import epsilon_batch
 from planners.result import LEVELS, best_attempts, result_rates, summarize
 from made_results import made_result
@@ -88,6 +88,37 @@ def test_link_inside_sphere_is_pushed_out(sphere_problem):
     rows = clearance_rows(hand, problem.clearance_points, problem.spheres, problem.gpis,
                           state.palm_pos, state.palm_rot, state.q, config)
     assert float(jnp.max(rows.object_violation)) < 0.001
+
+
+@pytest.mark.parametrize("name", ["dora", "allegro", "leap"])
+def test_fingertip_clearance_points_cover_the_pads(name):
+    """Every evaluation link point on a fingertip body has a clearance point of that body within 0.75 x
+    TIP_CLEARANCE_POINT_SPACING (the coarse 20 mm set left 11-20 mm gaps: the Dora pad's side edges)."""
+    from planners.clearance import TIP_CLEARANCE_POINT_SPACING
+
+    hand = load_hand(name)
+    points = clearance_points(hand)
+    body, offset = np.asarray(points.body), np.asarray(points.offset)
+    link_body, link_offset = np.asarray(hand.link_point_body), np.asarray(hand.link_point_offsets)
+    tips = np.nonzero(np.asarray(hand.link_point_is_tip))[0]
+    assert len(tips)
+    gaps = [np.min(np.linalg.norm(offset[body == link_body[k]] - link_offset[k], axis=1)) for k in tips]
+    assert max(gaps) <= 0.75 * TIP_CLEARANCE_POINT_SPACING
+
+
+def test_a_plan_does_not_converge_while_a_link_is_inside(sphere_problem):
+    """``clearance_tol``: with tolerances so wide that the paper's test passes at once, a pose whose
+    palm sits 1 cm inside the sphere keeps running; with ``clearance_tol = inf`` (the paper's test
+    alone) it converges on the first step."""
+    problem, fitted = sphere_problem
+    hand = problem.hand
+    wide = dataclasses.replace(Config().planner, position_tol=10.0, normal_tol_deg=180.0, surface_tol=10.0)
+    palm_pos = np.asarray(fitted.model.centre) - np.asarray(hand.approach_axis) * 0.03
+    state = _state_at(problem, palm_pos, np.eye(3))
+    strict, _ = plan_step(state, problem, wide)
+    assert not bool(strict.done) and int(strict.steps) == 1
+    loose, _ = plan_step(state, problem, dataclasses.replace(wide, clearance_tol=float("inf")))
+    assert bool(loose.done) and int(loose.reason) == CONVERGED and int(loose.steps) == 0
 
 
 def test_inactive_clearance_rows_leave_the_paper_step_unchanged(sphere_problem):

@@ -31,8 +31,9 @@ start at 0.2% of p_max (geometrically spaced, so a 3 mm wall has some), and the 
 ``|dl/dx| = 1``, and a -1 two millimetres inside a wall contradicts them. Measured at 2,000 held-out
 samples (``benchmarks/meshes.py``'s shapes, ``sample_normal_weight = 0.1``, 150 points): mean normal
 error of the thin bowl 11.9 -> 6.9 deg, of the mug 14.8 -> 11.4 deg; of the banana at 60 points
-(same sampling) 3.5 -> 0.7 deg. It is not the default yet because every published table was measured with
-``"deepest"``. The normalisation (Eq. 9) uses the centre in every rule.
+(same sampling) 3.5 -> 0.7 deg. It is not the default: every published table was measured with
+``"deepest"``, and planning on it (H200, 400 poses, 2026-12-21, README) took dora x banana from 58 to 93 %
+feasible but allegro x banana from 91 to 29 % (its converged grasps there lack force closure). The normalisation (Eq. 9) uses the centre in every rule.
 
 Normal targets of thin walls (``[gpis] normal_targets``). With ``"unit"`` (Eq. 10, the paper) the
 targets are those of the signed distance, whose slope turns from -1 to +1 across a wall at its

@@ -33,7 +33,8 @@ samples (``benchmarks/meshes.py``'s shapes, ``sample_normal_weight = 0.1``, 150 
 error of the thin bowl 11.9 -> 6.9 deg, of the mug 14.8 -> 11.4 deg; of the banana at 60 points
 (same sampling) 3.5 -> 0.7 deg. It is not the default: every published table was measured with
 ``"deepest"``, and planning on it (H200, 400 poses, 2026-12-21, README) took dora x banana from 58 to 93 %
-feasible but allegro x banana from 91 to 29 % (its converged grasps there lack force closure). The normalisation (Eq. 9) uses the centre in every rule.
+feasible but allegro x banana from 91 to 29 % (its converged grasps there lack force closure). The
+normalisation (Eq. 9) uses the centre in every rule.
 
 Normal targets of thin walls (``[gpis] normal_targets``). With ``"unit"`` (Eq. 10, the paper) the
 targets are those of the signed distance, whose slope turns from -1 to +1 across a wall at its

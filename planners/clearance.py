@@ -59,13 +59,11 @@ def clearance_points(hand) -> BodyPoints:
     ``CLEARANCE_POINT_SPACING``, the fingertip bodies' at the finer ``TIP_CLEARANCE_POINT_SPACING``
     (the pads touch the object, so their points decide how deep they sink; on the Dora pad, 63 x 30
     mm, the coarse set missed its side edges, which then sank 1-3 mm)."""
-    links = sample_body_points(hand, CLEARANCE_POINT_SPACING, CLEARANCE_POINTS_PER_GEOM)
-    tips = sample_body_points(hand, TIP_CLEARANCE_POINT_SPACING, TIP_CLEARANCE_POINTS_PER_GEOM)
-    keep_links = ~fingertip_mask(hand.mj_model, hand.tip_body_ids, np.asarray(links.body))
-    keep_tips = fingertip_mask(hand.mj_model, hand.tip_body_ids, np.asarray(tips.body))
-    return BodyPoints(offset=np.concatenate([np.asarray(links.offset)[keep_links], np.asarray(tips.offset)[keep_tips]]),
-                      body=tuple(int(b) for b in np.asarray(links.body)[keep_links]) +
-                      tuple(int(b) for b in np.asarray(tips.body)[keep_tips]))
+    links = sample_body_points(hand, CLEARANCE_POINT_SPACING, CLEARANCE_POINTS_PER_GEOM, fingertips=False)
+    every = sample_body_points(hand, TIP_CLEARANCE_POINT_SPACING, TIP_CLEARANCE_POINTS_PER_GEOM)
+    on_tip = fingertip_mask(hand.mj_model, hand.tip_body_ids, np.asarray(every.body))
+    return BodyPoints(offset=np.concatenate([links.offset, every.offset[on_tip]]),
+                      body=links.body + tuple(int(b) for b in np.asarray(every.body)[on_tip]))
 
 
 class ClearanceLayout(NamedTuple):

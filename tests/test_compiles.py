@@ -104,7 +104,7 @@ def test_compaction_changes_no_result(sphere, monkeypatch):
     problem, grid = sphere
     config = PlannerConfig(max_steps=300, give_up_steps=40, give_up_ratio=1.0)
     monkeypatch.setattr(pl, "COMPACT_FACTOR", 2)
-    # the poses of this grid converge between steps 19 and 22: chunks of one step see them finish apart
+    # the poses of this grid converge between steps 20 and 22: chunks of one step see them finish apart
     compacted, timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, config, chunk_steps=1, min_rows=1)
     whole, whole_timing = pl.plan(problem, grid.palm_pos, grid.palm_rot, config, chunk_steps=1, compact=False)
     assert len(timing["buckets"]) > 1 and timing["buckets"][-1] < len(grid.palm_pos)  # it did compact

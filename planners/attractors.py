@@ -23,13 +23,21 @@ The sum is clipped to ``max_attractor_step``.
 Beyond the paper (both off with their gains at 0, ``configs/paper.toml``):
 - Opposition (:func:`opposition_bias`): the paper leaves grasp quality out of the loop, and its
   attractors only seek normals opposite to each fingertip's own pad normal, so parallel fingers
-  of a four-fingered hand settle on one face. Force balance with unit normal forces needs the
-  origin in the convex hull of the contact normals; ``m``, the point of that hull nearest to the
-  origin (weights ``lambda`` on the simplex), measures how far the grasp is from it. Each
-  attractor's Eq. 34 target normal ``-n_fin`` is biased by ``-opposition_gain lambda_i m``, so the
-  attractors drift (and the fingers follow) until the normals oppose each other. The bias is
-  capped at half the convergence tolerance's ``sin(normal_tol)``, so a pose whose hand cannot turn
-  further still converges.
+  of a four-fingered hand settle on one face. A balance with normal forces alone (the
+  frictionless core of force closure; friction then resists the rest) needs the origin in the
+  convex hull of the contacts' unit-force wrenches ``v_i = [n_i, r_i x n_i]`` (``opposition =
+  "wrench"``; ``r_i`` the lever arm about the cloud centre in object radii, ``p_max / 2``) or, with
+  ``opposition = "force"``, of the normals ``n_i`` alone. ``m``, the point of that hull nearest to
+  the origin (weights ``lambda`` on the simplex), measures how far the grasp is from it, and the
+  attractors descend ``|m|^2 / 2``: each one's Eq. 34 target normal ``-n_fin`` is biased by
+  ``-opposition_gain lambda_i d(m . v_i)/dn_i`` (the normals turn, the fingers follow), capped at
+  half the convergence tolerance's ``sin(normal_tol)`` so a pose whose hand cannot turn further
+  still converges; with ``"wrench"`` each also slides along ``-lambda_i (n_i x m_torque)``, the
+  lever-arm part (a thumb opposite the middle of the fingers instead of near one end of a long
+  object), capped at a quarter of ``position_tol`` per step and scaled down as its fingertip lags,
+  so the attractor never runs away from a finger that cannot follow. The force-only version
+  balanced the normals of three-finger grasps of long objects but not their torques (measured:
+  dora x banana, about half of the collision-free converged grasps without force closure).
 - Spacing (:func:`spacing_push`): attractors of different fingers closer than ``spacing`` (the
   fingertip width times ``attractor_spacing``) push each other apart along the surface.
 - Opposed start (:func:`oppose_attractors`, ``attractor_init = "opposed"``): the pad-normal rays
@@ -51,6 +59,7 @@ from gpis_jax.safe_math import clip_norm, safe_norm, safe_normalize
 
 from .config import PlannerConfig
 from .ik import damped_pinv
+from .quality import primitive_wrenches
 
 
 def first_crossing(values_at, count: int, num_samples: int, bisection_steps: int, dtype):
@@ -126,12 +135,16 @@ def oppose_attractors(gpis, attractors, pad_normals, config: PlannerConfig):
     return attractors.at[k].set(jnp.where(found, point, attractors[k]))
 
 
-def min_norm_weights(vectors, iterations: int = 64):
-    """Weights ``lambda`` (n,) on the simplex minimising ``|sum_i lambda_i v_i|`` for ``vectors`` (n, 3):
-    the nearest point of their convex hull to the origin (projected gradient, fixed iterations)."""
+def min_norm_weights(vectors, iterations: int = 64, accelerated: bool = False):
+    """Weights ``lambda`` (n,) on the simplex minimising ``|sum_i lambda_i v_i|`` for ``vectors`` (n, d):
+    the nearest point of their convex hull to the origin (projected gradient, fixed iterations).
+
+    ``accelerated``: Nesterov momentum (FISTA) with the step ``1 / max_i sum_j |G_ij|`` (a bound on
+    the Gram matrix's largest eigenvalue) instead of ``1 / trace G``: needed for the dozens of
+    friction-cone wrenches of :func:`opposition_vectors`, where the plain step crawls.
+    """
     n = vectors.shape[0]
     gram = vectors @ vectors.T
-    step = 1.0 / jnp.maximum(jnp.trace(gram), 1e-9)
 
     def project(v):  # Euclidean projection onto the simplex (sort-based)
         u = jnp.sort(v)[::-1]
@@ -142,16 +155,66 @@ def min_norm_weights(vectors, iterations: int = 64):
         return jnp.maximum(v - theta, 0.0)
 
     weights = jnp.full((n,), 1.0 / n, vectors.dtype)
-    return jax.lax.fori_loop(0, iterations, lambda _, w: project(w - step * (gram @ w)), weights)
+    if not accelerated:
+        step = 1.0 / jnp.maximum(jnp.trace(gram), 1e-9)
+        return jax.lax.fori_loop(0, iterations, lambda _, w: project(w - step * (gram @ w)), weights)
+    step = 1.0 / jnp.maximum(jnp.max(jnp.sum(jnp.abs(gram), axis=1)), 1e-9)
+
+    def fista(_, carry):
+        w, z, t = carry
+        w_next = project(z - step * (gram @ z))
+        t_next = 0.5 * (1.0 + jnp.sqrt(1.0 + 4.0 * t * t))
+        return w_next, w_next + ((t - 1.0) / t_next) * (w_next - w), t_next
+
+    return jax.lax.fori_loop(0, iterations, fista, (weights, weights, jnp.ones((), vectors.dtype)))[0]
 
 
-def opposition_bias(attractor_normals, config: PlannerConfig):
-    """(n, 3) bias of each attractor's Eq. 34 target normal toward opposing contact normals (module docstring)."""
-    weights = min_norm_weights(attractor_normals)
-    nearest = weights @ attractor_normals  # m: 0 when the normals positively span a balance
-    bias = -config.opposition_gain * weights[:, None] * nearest[None, :]
+def opposition_vectors(attractors, attractor_normals, centre, length, config: PlannerConfig):
+    """The vectors whose convex hull must hold the origin for the contacts to balance (module docstring).
+
+    ``opposition = "force"``: the outward unit normals (n, 3), force balance only. ``"wrench"``: the
+    primitive wrenches of ``planners.quality`` (the Ferrari-Canny ones, force then torque) of the
+    contacts at the attractors, pushing along the inward normals, torques about ``centre`` in units
+    of ``length`` (m), with friction cones of ``opposition_friction`` linearised by 4 edges (n * 4, 6)
+    or, with ``opposition_friction = 0``, one frictionless wrench per contact (n, 6). With friction the
+    origin is inside their hull exactly when the contacts are in force closure at that coefficient.
+    """
+    if config.opposition == "force":
+        return attractor_normals
+    frictionless = not config.enabled("opposition_friction")
+    return primitive_wrenches(attractors, -attractor_normals, centre, length,
+                              0.0 if frictionless else config.opposition_friction, 1 if frictionless else 4)
+
+
+def opposition_bias(attractors, attractor_normals, centre, length, config: PlannerConfig):
+    """Opposition terms of the attractors (module docstring): ``(normal_bias, slide)``, each (n, 3).
+
+    attractors, attractor_normals: (n, 3) positions (m, world) and outward unit GPIS normals there.
+    centre (3,), length (): the torque reference point and lever-arm unit (m; ``"wrench"`` only).
+    ``m = sum_k lambda_k v_k`` is the point of the hull of :func:`opposition_vectors` nearest to the
+    origin, and ``E = |m|^2 / 2`` (``lambda`` held at its optimum: the envelope theorem) is descended:
+    the normal bias ``-opposition_gain dE/dn_i`` turns Eq. 34's target normal, capped at half
+    ``sin(normal_tol)``; with ``"wrench"`` the slide ``-opposition_gain k_tan length^2 dE/da_i`` (m)
+    moves the attractor along the surface (the planner projects it on the tangent plane), capped at
+    a quarter of ``position_tol`` per step. Both vanish once ``m = 0`` (a balance; in force closure
+    at ``opposition_friction``). Gradients by autodiff through the wrenches.
+    """
+    def vectors_at(points, normals):
+        return opposition_vectors(points, normals, centre, length, config)
+
+    vectors = vectors_at(attractors, attractor_normals)
+    weights = jax.lax.stop_gradient(min_norm_weights(vectors, accelerated=config.opposition == "wrench"))
+
+    def energy(points, normals):
+        return 0.5 * jnp.sum(jnp.square(weights @ vectors_at(points, normals)))
+
+    toward_points, toward_normals = jax.grad(energy, argnums=(0, 1))(attractors, attractor_normals)
     cap = 0.5 * jnp.sin(jnp.deg2rad(config.normal_tol_deg))
-    return clip_norm(bias, cap)
+    bias = clip_norm(-config.opposition_gain * toward_normals, cap)
+    if config.opposition == "force":
+        return bias, jnp.zeros_like(attractors)
+    slide = -config.opposition_gain * config.k_tan * length ** 2 * toward_points
+    return bias, clip_norm(slide, 0.25 * config.position_tol)
 
 
 def spacing_push(attractors, spacing):

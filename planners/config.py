@@ -50,6 +50,9 @@ class PlannerConfig:
     attractor_spacing: float = 1.0  # attractors of different fingers keep this many fingertip widths apart (0: off, the paper)
     k_spacing: float = 0.5  # share of a spacing violation corrected per step
     opposition_gain: float = 1.0  # attractors drift so that the contact normals oppose each other (0: off, the paper)
+    opposition: str = "wrench"  # what the opposition term balances: "wrench" (unit normal forces and their torques about the centre) or "force" (the normals alone)
+    opposition_friction: float = 0.45  # "wrench": coefficient of friction of the planning cones (4 edges; 0: frictionless): 3/4 of [quality] friction, so a grasp the planner balances is in force closure with a margin
+    opposition_tol: float = 0.0001  # converged also needs every attractor's opposition slide below this per step (m; "wrench" only; inf: off)
     attractor_init: str = "opposed"  # attractor start: "centre" (the paper's ray toward the interior, Fig. 4), "pad_normal" (first along the pad normal) or "opposed" (pad_normal, and the opposing finger's on the far side)
     palm_target: str = "interior"  # Eq. 23 pulls the fingertip centroid to: "centre" (the paper's cloud centre) or "interior" (the GPIS interior sample, inside even for curved objects)
     stall_steps: int = 100  # stall window: every this many steps the net motion since the last window is checked
@@ -74,12 +77,14 @@ class PlannerConfig:
         require(self.jacobian in ("geometric", "autodiff"), section, f"jacobian must be 'geometric' or 'autodiff', got {self.jacobian!r}")
         require(self.joint_limit_rule in ("paper", "one_sided"), section, f"joint_limit_rule must be 'paper' or 'one_sided', got {self.joint_limit_rule!r}")
         require(self.palm_target in ("centre", "interior"), section, f"palm_target must be 'centre' or 'interior', got {self.palm_target!r}")
+        require(self.opposition in ("wrench", "force"), section, f"opposition must be 'wrench' or 'force', got {self.opposition!r}")
         require(self.attractor_init in ("centre", "pad_normal", "opposed"), section, f"attractor_init must be 'centre', 'pad_normal' or 'opposed', got {self.attractor_init!r}")
         require(self.max_steps >= 1, section, "max_steps must be >= 1")
         require(self.tip_clearance <= self.link_clearance, section, "tip_clearance must be <= link_clearance")
+        require(self.opposition_tol > 0, section, f"opposition_tol must be > 0 (inf: off), got {self.opposition_tol}")
         require(self.clearance_tol > 0, section, f"clearance_tol must be > 0 (inf: off), got {self.clearance_tol}")
         for name in ("alpha", "beta", "k_tan", "k_nml", "collision_gain", "link_clearance", "clearance_weight", "self_collision_gain",
-                     "self_clearance", "attractor_spacing", "k_spacing", "opposition_gain"):
+                     "self_clearance", "attractor_spacing", "k_spacing", "opposition_gain", "opposition_friction"):
             require(getattr(self, name) >= 0, section, f"{name} must be >= 0")
         for name in ("damping", "attractor_damping", "max_palm_step", "max_palm_rotation_step",
                      "max_joint_step", "max_attractor_step", "position_tol", "normal_tol_deg",
@@ -92,8 +97,9 @@ class PlannerConfig:
         require(self.compact_min_rows >= 0, section, "compact_min_rows must be >= 0 (0: automatic)")
 
 
-SWITCHED_TERMS = ("collision_gain", "self_collision_gain", "attractor_spacing", "opposition_gain")
-"""Gains whose being > 0 switches a beyond-the-paper term (a code path) on: :meth:`PlannerConfig.enabled`."""
+SWITCHED_TERMS = ("collision_gain", "self_collision_gain", "attractor_spacing", "opposition_gain", "opposition_friction")
+"""Gains whose being > 0 switches a beyond-the-paper term (a code path) on: :meth:`PlannerConfig.enabled`
+(``opposition_friction``: friction cones in the wrench opposition instead of frictionless wrenches)."""
 _PLANNER_TRACED = tuple(f.name for f in dataclasses.fields(PlannerConfig) if type(f.default) is float)
 _PLANNER_STATIC = tuple(f.name for f in dataclasses.fields(PlannerConfig) if type(f.default) is not float)
 

@@ -14,12 +14,15 @@ Termination, recorded per pose as ``reason``: ``CONVERGED`` (every finger within
 of its attractor, its normal within ``normal_tol_deg`` of ``-n_att``, and every attractor within
 ``surface_tol`` of the zero level; with the link-object clearance task on, beyond the paper, also every
 clearance row's violation below ``clearance_tol``: a plan is not done while a link, a fingertip pad
-included, is still being pushed out of the object), ``STALLED`` (the hand and the attractors moved less than
+included, is still being pushed out of the object; with ``opposition = "wrench"``, also every attractor's
+opposition slide below ``opposition_tol`` per step: not done while the contacts still move toward a
+force-and-torque balance, ``planners.attractors``), ``STALLED`` (the hand and the attractors moved less than
 ``stall_distance`` net over the last ``stall_steps`` steps: a local minimum, Sec. III-D3; measuring
 the net motion over a window also catches plans that chatter in place, e.g. against a joint limit)
 ``NO_PROGRESS`` (with ``give_up_steps > 0``: 300 by default, 0 = off in ``configs/paper.toml``; the pose's convergence residual
 ``r = max_i max(position_error_i / position_tol, normal_error_i / normal_tol, surface_error_i / surface_tol)``
-(and ``max_g violation_g / clearance_tol`` over the clearance rows when they are on),
+(and ``max_g violation_g / clearance_tol`` over the clearance rows when they are on, and
+``max_i slide_i / opposition_tol`` with the wrench opposition),
 which is < 1 exactly when the convergence test passes, has not fallen below ``give_up_ratio`` times its
 best value so far for ``give_up_steps`` steps: a pose that still moves, so is not ``STALLED``, but gets
 no closer to converging; counted as a failure like ``MAX_STEPS``, which it anticipates)
@@ -277,6 +280,15 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
         if rows.object_violation.shape[0]:  # beyond the paper: the links must be clear too (clearance_tol)
             converged = converged & jnp.all(rows.object_violation < config.clearance_tol)
             residual = jnp.maximum(residual, jnp.max(rows.object_violation) / config.clearance_tol)
+    bias, push = None, None
+    if config.enabled("opposition_gain"):  # torques about the cloud centre, lever arms in object radii (p_max / 2)
+        bias, slide = att.opposition_bias(state.attractors, surface.normal, gpis.centre, 0.5 * gpis.scale, config)
+        if config.opposition == "wrench":  # beyond the paper: not done while the attractors still slide toward a balance
+            sliding = jnp.max(safe_norm(slide))
+            converged = converged & (sliding < config.opposition_tol)
+            residual = jnp.maximum(residual, sliding / config.opposition_tol)
+        tracking = jnp.clip(1.0 - position_error / config.position_tol, 0.0, 1.0)  # slide only as fast as the tip follows
+        push = tracking[:, None] * slide
     progressed = residual < config.give_up_ratio * state.best_residual
     palm_target = gpis.interior if config.palm_target == "interior" else gpis.centre
     velocity = ik_velocity(
@@ -287,11 +299,10 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
     palm_pos, palm_rot = integrate_palm_pose(state.palm_pos, state.palm_rot, velocity[:6])
     palm_rot = orthonormalize(palm_rot)
     q = jnp.clip(state.q + velocity[6:], hand.q_lower, hand.q_upper)
-    bias = att.opposition_bias(surface.normal, config) if config.enabled("opposition_gain") else None
-    push = None
     if config.enabled("attractor_spacing"):
         spacing = config.attractor_spacing * fingertip_width(problem.spheres, hand)
-        push = config.k_spacing * att.spacing_push(state.attractors, spacing)
+        spread = config.k_spacing * att.spacing_push(state.attractors, spacing)
+        push = spread if push is None else push + spread
     attractor_step = jax.vmap(lambda s, n, b, p: att.attractor_velocity(s, n, config, b, p))(
         surface, tip_normal, bias, push)
     attractors = state.attractors + attractor_step

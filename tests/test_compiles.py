@@ -40,7 +40,7 @@ def test_config_pytree_splits_gains_from_static_options():
     leaves, (static, switches) = planner_config_leaves(CONFIG)
     assert all(isinstance(x, float) for x in leaves) and len(leaves) > 20
     assert CONFIG.max_steps in static and CONFIG.jacobian in static and CONFIG.attractor_init in static
-    assert switches == (True, True, True, True)
+    assert switches == (True,) * 5
     off = dataclasses.replace(CONFIG, collision_gain=0.0)
     assert jax.tree_util.tree_structure(off) != jax.tree_util.tree_structure(CONFIG)  # a code path: static
     assert jax.tree_util.tree_structure(dataclasses.replace(CONFIG, beta=0.3)) == jax.tree_util.tree_structure(CONFIG)

@@ -154,14 +154,61 @@ def test_min_norm_weights_find_the_nearest_hull_point():
 
 
 def test_opposition_bias_is_capped_and_vanishes_when_normals_balance():
+    for opposition in ("force", "wrench"):
+        config = dataclasses.replace(Config().planner, opposition=opposition)
+        parallel = jnp.array([[0.0, 0, 1], [0.0, 0.1, 0.995], [0.1, 0, 0.995]])
+        points = jnp.array([[0.0, 0, 0.05], [0.0, 0.01, 0.05], [0.01, 0, 0.05]])
+        bias, push = att.opposition_bias(points, parallel / jnp.linalg.norm(parallel, axis=1, keepdims=True),
+                                         jnp.zeros(3), 0.05, config)
+        cap = 0.5 * np.sin(np.deg2rad(config.normal_tol_deg))
+        assert float(jnp.max(jnp.linalg.norm(bias, axis=1))) <= cap + 1e-12
+        assert float(jnp.max(jnp.linalg.norm(push, axis=1))) <= 0.25 * config.position_tol + 1e-12
+        assert float(jnp.min(bias[:, 2])) < 0  # every attractor is turned away from the shared normal
+        # three contacts on a sphere's equator, normals through the centre: forces and torques balance
+        balanced = jnp.array([[1.0, 0, 0], [-0.5, 0.866, 0], [-0.5, -0.866, 0]])
+        bias, push = att.opposition_bias(0.05 * balanced, balanced, jnp.zeros(3), 0.05, config)
+        assert float(jnp.max(jnp.abs(bias))) < 1e-3 and float(jnp.max(jnp.abs(push))) < 1e-6
+
+
+def test_wrench_opposition_slides_a_couple_into_line():
+    """Two opposed contacts offset sideways balance their forces but not their torque (a couple):
+    "force" sees nothing to do, "wrench" slides both toward the common line and |m| falls."""
+    normals = jnp.array([[-1.0, 0, 0], [1.0, 0, 0]])
+    points = jnp.array([[-0.05, 0.02, 0.0], [0.05, -0.02, 0.0]])
+    centre, length = jnp.zeros(3), 0.05
+    force = dataclasses.replace(Config().planner, opposition="force")
+    bias, push = att.opposition_bias(points, normals, centre, length, force)
+    assert float(jnp.max(jnp.abs(bias))) < 1e-6 and float(jnp.max(jnp.abs(push))) == 0.0
+    frictionless = dataclasses.replace(Config().planner, opposition="wrench", opposition_friction=0.0)
+    bias, push = att.opposition_bias(points, normals, centre, length, frictionless)
+    assert float(push[0, 1]) < 0 < float(push[1, 1])  # toward y = 0
+    np.testing.assert_allclose(np.asarray(push)[:, [0, 2]], 0.0, atol=1e-12)  # along the faces only
+
+    def gap(p):
+        vectors = att.opposition_vectors(p, normals, centre, length, frictionless)
+        return float(jnp.linalg.norm(att.min_norm_weights(vectors, 400, accelerated=True) @ vectors))
+
+    assert gap(points + push) < gap(points) - 1e-4
+
+
+def test_friction_cone_opposition_is_zero_exactly_in_force_closure():
+    """With friction the hull of the planning cones' wrenches holds the origin iff the contacts are in
+    force closure at that friction (the quality's epsilon > 0): then nothing moves."""
     config = Config().planner
-    parallel = jnp.array([[0.0, 0, 1], [0.0, 0.1, 0.995], [0.1, 0, 0.995]])
-    bias = att.opposition_bias(parallel / jnp.linalg.norm(parallel, axis=1, keepdims=True), config)
-    cap = 0.5 * np.sin(np.deg2rad(config.normal_tol_deg))
-    assert float(jnp.max(jnp.linalg.norm(bias, axis=1))) <= cap + 1e-12
-    assert float(jnp.min(bias[:, 2])) < 0  # every attractor is turned away from the shared normal
-    balanced = jnp.array([[1.0, 0, 0], [-0.5, 0.866, 0], [-0.5, -0.866, 0]])
-    assert float(jnp.max(jnp.abs(att.opposition_bias(balanced, config)))) < 1e-3
+    ring = jnp.array([[1.0, 0, 0], [-0.5, 0.866, 0], [-0.5, -0.866, 0]])
+    tilted = jnp.array([[0.0, 0, 1], [0.0, 0.1, 0.995], [0.1, 0, 0.995]])
+    for normals, closed in ((ring, True), (tilted / jnp.linalg.norm(tilted, axis=1, keepdims=True), False)):
+        points = 0.05 * ring if closed else 0.05 * ring + jnp.array([0, 0, 0.05])
+        bias, slide = att.opposition_bias(points, normals, jnp.zeros(3), 0.05, config)
+        vectors = att.opposition_vectors(points, normals, jnp.zeros(3), 0.05, config)
+        gap = float(jnp.linalg.norm(att.min_norm_weights(vectors, accelerated=True) @ vectors))
+        epsilon = float(epsilon_batch(points[None], -normals[None], jnp.zeros(3), 0.05, dataclasses.replace(
+            Config().quality, friction=config.opposition_friction, num_edges=4))[0])
+        assert (epsilon > 0) == closed
+        if closed:
+            assert gap < 1e-3 and float(jnp.max(jnp.abs(slide))) < 1e-5 and float(jnp.max(jnp.abs(bias))) < 1e-3
+        else:
+            assert gap > 0.1 and float(jnp.min(bias[:, 2])) < -1e-3  # turned away from the shared normal
 
 
 def test_spacing_push_separates_close_attractors_only():

@@ -23,21 +23,29 @@ The sum is clipped to ``max_attractor_step``.
 Beyond the paper (both off with their gains at 0, ``configs/paper.toml``):
 - Opposition (:func:`opposition_bias`): the paper leaves grasp quality out of the loop, and its
   attractors only seek normals opposite to each fingertip's own pad normal, so parallel fingers
-  of a four-fingered hand settle on one face. A balance with normal forces alone (the
-  frictionless core of force closure; friction then resists the rest) needs the origin in the
-  convex hull of the contacts' unit-force wrenches ``v_i = [n_i, r_i x n_i]`` (``opposition =
-  "wrench"``; ``r_i`` the lever arm about the cloud centre in object radii, ``p_max / 2``) or, with
-  ``opposition = "force"``, of the normals ``n_i`` alone. ``m``, the point of that hull nearest to
-  the origin (weights ``lambda`` on the simplex), measures how far the grasp is from it, and the
-  attractors descend ``|m|^2 / 2``: each one's Eq. 34 target normal ``-n_fin`` is biased by
-  ``-opposition_gain lambda_i d(m . v_i)/dn_i`` (the normals turn, the fingers follow), capped at
-  half the convergence tolerance's ``sin(normal_tol)`` so a pose whose hand cannot turn further
-  still converges; with ``"wrench"`` each also slides along ``-lambda_i (n_i x m_torque)``, the
-  lever-arm part (a thumb opposite the middle of the fingers instead of near one end of a long
-  object), capped at a quarter of ``position_tol`` per step and scaled down as its fingertip lags,
-  so the attractor never runs away from a finger that cannot follow. The force-only version
-  balanced the normals of three-finger grasps of long objects but not their torques (measured:
-  dora x banana, about half of the collision-free converged grasps without force closure).
+  of a four-fingered hand settle on one face. For a hull of vectors ``v_k``, ``m = sum_k lambda_k
+  v_k`` is its point nearest to the origin (weights ``lambda`` on the simplex), 0 exactly when
+  the origin is in the hull, and ``E = |m|^2 / 2`` is descended with ``lambda`` held at its
+  optimum (the envelope theorem; gradients by autodiff). With ``opposition = "force"`` the vectors
+  are the outward normals (force balance with normal forces alone): each attractor's Eq. 34 target
+  normal ``-n_fin`` is biased by ``-opposition_gain dE/dn_i`` (the normals turn, the fingers follow),
+  capped at half the convergence tolerance's ``sin(normal_tol)`` so that a pose whose hand cannot
+  turn further still converges (the default). ``opposition = "wrench"`` adds a second hull: the
+  contacts' friction-cone wrenches (``planners.quality``'s primitive wrenches, forces and torques
+  about the cloud centre in object radii, cones of ``opposition_friction`` with 4 edges), whose
+  hull holds the origin exactly when the contacts are in force closure at that friction. Its
+  ``E`` adds to the normal bias and also slides each attractor along the surface, ``-opposition_gain
+  k_tan length^2 dE/da_i`` (the lever arms: e.g. a thumb opposite the middle of the fingers rather
+  than near one end of a long object), capped at a quarter of ``position_tol`` per step and scaled
+  down as the fingertip lags (the attractor never runs away from a finger that cannot follow); it
+  is 0 once in force closure, and a plan converges only when it is below ``opposition_tol``. The
+  force hull keeps turning the normals after closure, for a margin (epsilon). Not the default yet:
+  measured only on the 2-core CPU on reduced grids (16 attempts, failed-only retries; README,
+  "Results: the wrench opposition"): Dora x banana, 36 poses, feasible 55.6 % (force) against
+  50.0 % (wrench) and 66.7 % (the cone term alone), force closure in 11 of 14 collision-free
+  converged grasps (cone alone 12 of 14; force: 11 of 20 converged); Allegro x banana, 16 poses, mean
+  epsilon of feasible grasps 0.052 (force), 0.043 (wrench), 0.025 (cone alone: it stops at
+  marginal closure). A 400-pose GPU comparison decides.
 - Spacing (:func:`spacing_push`): attractors of different fingers closer than ``spacing`` (the
   fingertip width times ``attractor_spacing``) push each other apart along the surface.
 - Opposed start (:func:`oppose_attractors`, ``attractor_init = "opposed"``): the pad-normal rays
@@ -191,13 +199,12 @@ def opposition_bias(attractors, attractor_normals, centre, length, config: Plann
 
     attractors, attractor_normals: (n, 3) positions (m, world) and outward unit GPIS normals there.
     centre (3,), length (): the torque reference point and lever-arm unit (m; ``"wrench"`` only).
-    ``m = sum_k lambda_k v_k`` is the point of the hull of :func:`opposition_vectors` nearest to the
-    origin, and ``E = |m|^2 / 2`` (``lambda`` held at its optimum: the envelope theorem) is descended:
-    the normal bias ``-opposition_gain dE/dn_i`` turns Eq. 34's target normal, capped at half
-    ``sin(normal_tol)``; with ``"wrench"`` the slide ``-opposition_gain k_tan length^2 dE/da_i`` (m)
-    moves the attractor along the surface (the planner projects it on the tangent plane), capped at
-    a quarter of ``position_tol`` per step. Both vanish once ``m = 0`` (a balance; in force closure
-    at ``opposition_friction``). Gradients by autodiff through the wrenches.
+    With ``m`` the point of the hull of :func:`opposition_vectors` nearest to the origin and
+    ``E = |m|^2 / 2`` (``lambda`` held at its optimum): the normal bias ``-opposition_gain dE/dn_i``
+    (``"wrench"``: plus the force hull's, the normals' own), capped at half ``sin(normal_tol)``; the
+    slide (``"wrench"``; zeros for ``"force"``) ``-opposition_gain k_tan length^2 dE/da_i`` (m), which
+    the planner projects on the tangent plane, capped at a quarter of ``position_tol`` per step.
+    The slide vanishes once the contacts are in force closure at ``opposition_friction``.
     """
     def vectors_at(points, normals):
         return opposition_vectors(points, normals, centre, length, config)
@@ -209,6 +216,9 @@ def opposition_bias(attractors, attractor_normals, centre, length, config: Plann
         return 0.5 * jnp.sum(jnp.square(weights @ vectors_at(points, normals)))
 
     toward_points, toward_normals = jax.grad(energy, argnums=(0, 1))(attractors, attractor_normals)
+    if config.opposition == "wrench":  # the normals keep turning toward opposition after closure (its margin)
+        force_weights = min_norm_weights(attractor_normals)
+        toward_normals = toward_normals + force_weights[:, None] * (force_weights @ attractor_normals)[None, :]
     cap = 0.5 * jnp.sin(jnp.deg2rad(config.normal_tol_deg))
     bias = clip_norm(-config.opposition_gain * toward_normals, cap)
     if config.opposition == "force":

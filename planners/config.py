@@ -50,7 +50,7 @@ class PlannerConfig:
     attractor_spacing: float = 1.0  # attractors of different fingers keep this many fingertip widths apart (0: off, the paper)
     k_spacing: float = 0.5  # share of a spacing violation corrected per step
     opposition_gain: float = 1.0  # attractors drift so that the contact normals oppose each other (0: off, the paper)
-    opposition: str = "wrench"  # what the opposition term balances: "wrench" (unit normal forces and their torques about the centre) or "force" (the normals alone)
+    opposition: str = "force"  # what the opposition term balances: "force" (the contact normals alone) or "wrench" (also the contacts' friction-cone wrenches, torques included: drives to force closure; planners/attractors.py)
     opposition_friction: float = 0.45  # "wrench": coefficient of friction of the planning cones (4 edges; 0: frictionless): 3/4 of [quality] friction, so a grasp the planner balances is in force closure with a margin
     opposition_tol: float = 0.0001  # converged also needs every attractor's opposition slide below this per step (m; "wrench" only; inf: off)
     attractor_init: str = "opposed"  # attractor start: "centre" (the paper's ray toward the interior, Fig. 4), "pad_normal" (first along the pad normal) or "opposed" (pad_normal, and the opposing finger's on the far side)

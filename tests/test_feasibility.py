@@ -194,7 +194,7 @@ def test_wrench_opposition_slides_a_couple_into_line():
 def test_friction_cone_opposition_is_zero_exactly_in_force_closure():
     """With friction the hull of the planning cones' wrenches holds the origin iff the contacts are in
     force closure at that friction (the quality's epsilon > 0): then nothing moves."""
-    config = Config().planner
+    config = dataclasses.replace(Config().planner, opposition="wrench")
     ring = jnp.array([[1.0, 0, 0], [-0.5, 0.866, 0], [-0.5, -0.866, 0]])
     tilted = jnp.array([[0.0, 0, 1], [0.0, 0.1, 0.995], [0.1, 0, 0.995]])
     for normals, closed in ((ring, True), (tilted / jnp.linalg.norm(tilted, axis=1, keepdims=True), False)):
@@ -209,6 +209,16 @@ def test_friction_cone_opposition_is_zero_exactly_in_force_closure():
             assert gap < 1e-3 and float(jnp.max(jnp.abs(slide))) < 1e-5 and float(jnp.max(jnp.abs(bias))) < 1e-3
         else:
             assert gap > 0.1 and float(jnp.min(bias[:, 2])) < -1e-3  # turned away from the shared normal
+
+
+def test_wrench_opposition_plans_force_closure_grasps_of_a_sphere():
+    """The ``opposition = "wrench"`` path through the jitted, vmapped loop: finite, and its converged
+    grasps (the slide has stopped) are in force closure."""
+    config = apply_overrides(Config(), poses=4, attempts=1, max_steps=400)
+    config = dataclasses.replace(config, planner=dataclasses.replace(config.planner, opposition="wrench"))
+    result = run_sweep("dora", "sphere", config, progress=False).result
+    assert np.all(np.isfinite(result.contact_points)) and result.converged.any()
+    assert np.all(result.force_closure[result.converged & result.collision_free])
 
 
 def test_spacing_push_separates_close_attractors_only():

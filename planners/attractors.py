@@ -178,53 +178,52 @@ def min_norm_weights(vectors, iterations: int = 64, accelerated: bool = False):
 
 
 def opposition_vectors(attractors, attractor_normals, centre, length, config: PlannerConfig):
-    """The vectors whose convex hull must hold the origin for the contacts to balance (module docstring).
+    """The contact wrenches of ``opposition = "wrench"`` (module docstring): their hull holds the origin
+    exactly when the contacts at the attractors are in force closure at ``opposition_friction``.
 
-    ``opposition = "force"``: the outward unit normals (n, 3), force balance only. ``"wrench"``: the
-    primitive wrenches of ``planners.quality`` (the Ferrari-Canny ones, force then torque) of the
-    contacts at the attractors, pushing along the inward normals, torques about ``centre`` in units
-    of ``length`` (m), with friction cones of ``opposition_friction`` linearised by 4 edges (n * 4, 6)
-    or, with ``opposition_friction = 0``, one frictionless wrench per contact (n, 6). With friction the
-    origin is inside their hull exactly when the contacts are in force closure at that coefficient.
+    The primitive wrenches of ``planners.quality`` (the Ferrari-Canny ones, force then torque), pushing
+    along the inward normals, torques about ``centre`` in units of ``length`` (m), with friction cones
+    of ``opposition_friction`` linearised by 4 edges (n * 4, 6) or, with ``opposition_friction = 0``,
+    one frictionless wrench per contact (n, 6).
     """
-    if config.opposition == "force":
-        return attractor_normals
     frictionless = not config.enabled("opposition_friction")
     return primitive_wrenches(attractors, -attractor_normals, centre, length,
                               0.0 if frictionless else config.opposition_friction, 1 if frictionless else 4)
 
 
-def opposition_bias(attractors, attractor_normals, centre, length, config: PlannerConfig):
-    """Opposition terms of the attractors (module docstring): ``(normal_bias, slide)``, each (n, 3).
-
-    attractors, attractor_normals: (n, 3) positions (m, world) and outward unit GPIS normals there.
-    centre (3,), length (): the torque reference point and lever-arm unit (m; ``"wrench"`` only).
-    With ``m`` the point of the hull of :func:`opposition_vectors` nearest to the origin and
-    ``E = |m|^2 / 2`` (``lambda`` held at its optimum): the normal bias ``-opposition_gain dE/dn_i``
-    (``"wrench"``: plus the force hull's, the normals' own), capped at half ``sin(normal_tol)``; the
-    slide (``"wrench"``; zeros for ``"force"``) ``-opposition_gain k_tan length^2 dE/da_i`` (m), which
-    the planner projects on the tangent plane, capped at a quarter of ``position_tol`` per step.
-    The slide vanishes once the contacts are in force closure at ``opposition_friction``.
-    """
-    def vectors_at(points, normals):
-        return opposition_vectors(points, normals, centre, length, config)
-
-    vectors = vectors_at(attractors, attractor_normals)
-    weights = jax.lax.stop_gradient(min_norm_weights(vectors, accelerated=config.opposition == "wrench"))
+def _hull_descent(vectors_at, attractors, attractor_normals, accelerated: bool):
+    """``(dE/da, dE/dn)``, each (n, 3), of ``E = |m|^2 / 2``, ``m`` the point of the hull of
+    ``vectors_at(attractors, attractor_normals)`` nearest to the origin, ``lambda`` held at its optimum."""
+    weights = jax.lax.stop_gradient(min_norm_weights(vectors_at(attractors, attractor_normals), accelerated=accelerated))
 
     def energy(points, normals):
         return 0.5 * jnp.sum(jnp.square(weights @ vectors_at(points, normals)))
 
-    toward_points, toward_normals = jax.grad(energy, argnums=(0, 1))(attractors, attractor_normals)
-    if config.opposition == "wrench":  # the normals keep turning toward opposition after closure (its margin)
-        force_weights = min_norm_weights(attractor_normals)
-        toward_normals = toward_normals + force_weights[:, None] * (force_weights @ attractor_normals)[None, :]
+    return jax.grad(energy, argnums=(0, 1))(attractors, attractor_normals)
+
+
+def opposition_bias(attractors, attractor_normals, centre, length, config: PlannerConfig):
+    """Opposition terms of the attractors (module docstring): ``(normal_bias, slide)``, each (n, 3);
+    ``slide`` is zero for ``opposition = "force"``.
+
+    attractors, attractor_normals: (n, 3) positions (m, world) and outward unit GPIS normals there.
+    centre (3,), length (): the torque reference point and lever-arm unit (m; ``"wrench"`` only).
+    The normal bias ``-opposition_gain dE/dn_i`` over the hull of the normals (``"wrench"``: plus that
+    over the hull of :func:`opposition_vectors`), capped at half ``sin(normal_tol)``; the slide
+    (``"wrench"``) ``-opposition_gain k_tan length^2 dE/da_i`` (m) over the wrench hull, which the
+    planner projects on the tangent plane, capped at a quarter of ``position_tol`` per step. The slide
+    vanishes once the contacts are in force closure at ``opposition_friction``.
+    """
+    _, toward_normals = _hull_descent(lambda points, normals: normals, attractors, attractor_normals, False)
+    slide = jnp.zeros_like(attractors)
+    if config.opposition == "wrench":  # the normal term keeps turning the normals after closure (its margin)
+        toward_points, cone_toward_normals = _hull_descent(
+            lambda points, normals: opposition_vectors(points, normals, centre, length, config),
+            attractors, attractor_normals, True)
+        toward_normals = toward_normals + cone_toward_normals
+        slide = clip_norm(-config.opposition_gain * config.k_tan * length ** 2 * toward_points, 0.25 * config.position_tol)
     cap = 0.5 * jnp.sin(jnp.deg2rad(config.normal_tol_deg))
-    bias = clip_norm(-config.opposition_gain * toward_normals, cap)
-    if config.opposition == "force":
-        return bias, jnp.zeros_like(attractors)
-    slide = -config.opposition_gain * config.k_tan * length ** 2 * toward_points
-    return bias, clip_norm(slide, 0.25 * config.position_tol)
+    return clip_norm(-config.opposition_gain * toward_normals, cap), slide
 
 
 def spacing_push(attractors, spacing):

@@ -287,8 +287,8 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
             sliding = jnp.max(safe_norm(slide))
             converged = converged & (sliding < config.opposition_tol)
             residual = jnp.maximum(residual, sliding / config.opposition_tol)
-        tracking = jnp.clip(1.0 - position_error / config.position_tol, 0.0, 1.0)  # slide only as fast as the tip follows
-        push = tracking[:, None] * slide
+            tracking = jnp.clip(1.0 - position_error / config.position_tol, 0.0, 1.0)  # slide only as fast as the tip follows
+            push = tracking[:, None] * slide
     progressed = residual < config.give_up_ratio * state.best_residual
     palm_target = gpis.interior if config.palm_target == "interior" else gpis.centre
     velocity = ik_velocity(

@@ -5,7 +5,9 @@ Errors are measured at held-out surface samples of the true object (not the trai
 ``|l| / |dl/dp|`` in millimetres of world units, and the angle between the GPIS normal and the
 true outward normal in degrees. :func:`fidelity_guard` measures them at ``[gpis] fidelity_points``
 held-out samples (the ``gpis`` command and every sweep) and warns when the means exceed
-``fidelity_normal_deg`` or ``fidelity_distance_m``, suggesting more GPIS points (``--samples N``).
+``fidelity_normal_deg`` or ``fidelity_distance_m``, or when more than ``fidelity_phantom_share`` of
+the zero level's area lies farther than ``fidelity_phantom_m`` from the real surface (phantom
+sheets, which held-out surface samples cannot see), suggesting more GPIS points (``--samples N``).
 For a point cloud the held-out samples are a random subset of the cloud, training points possibly
 among them, so the errors of a cloud's fit are optimistic.
 """
@@ -65,18 +67,50 @@ def fidelity(model: gp.GPIS, held_out: SurfaceSamples) -> dict:
     }
 
 
+PHANTOM_RESOLUTION = 48  # marching-cubes grid of the phantom check (about 0.5-1.5 s per object on 2 CPU cores)
+
+
+def phantom_surface(model: gp.GPIS, source, phantom_m: float, resolution: int = PHANTOM_RESOLUTION) -> dict:
+    """Where the GPIS zero level strays from the real object: the share of its area (marching cubes,
+    ``resolution``^3) farther than ``phantom_m`` (m) from the object's surface (the mesh, exact
+    distance; for a cloud, the nearest cloud point, which overstates the distance by up to half the
+    cloud's spacing). Held-out surface samples cannot see such sheets (they lie on the real surface);
+    a fingertip resting on one touches nothing. Returns ``phantom_area_share``, ``phantom_distance_mm_max``
+    (the farthest zero-level triangle centre), ``zero_level_area_m2`` and ``phantom_m``."""
+    try:
+        zero = zero_level_mesh(model, resolution=resolution)
+    except PointCloudError:  # no zero crossing at all: everything is off
+        return {"phantom_area_share": 1.0, "phantom_distance_mm_max": None, "zero_level_area_m2": 0.0,
+                "phantom_m": phantom_m}
+    centres, areas = zero.triangles_center, zero.area_faces
+    if source.mesh is not None:
+        from .mesh_distance import MeshDistance
+
+        distance = np.abs(MeshDistance(source.mesh, name=source.name)(centres))
+    else:
+        from scipy.spatial import cKDTree
+
+        distance, _ = cKDTree(np.asarray(source.points, float)).query(centres)
+    total = float(areas.sum())
+    share = float(areas[distance > phantom_m].sum() / total) if total > 0 else 1.0
+    return {"phantom_area_share": share, "phantom_distance_mm_max": float(1e3 * distance.max()) if len(distance) else None,
+            "zero_level_area_m2": total, "phantom_m": phantom_m}
+
+
 def suggested_samples(num_samples: int) -> int:
     """The ``--samples`` the fidelity guard suggests after a poor fit with ``num_samples``: 2.5 times
     as many, rounded up to a multiple of 10 (60 -> 150)."""
     return int(math.ceil(2.5 * num_samples / 10.0) * 10)
 
 
-def thin_wall_advice(config: gp.GPISConfig) -> str:
+def thin_wall_advice(config: gp.GPISConfig, *, interior_named: bool = False) -> str:
     """The part of the fidelity warning naming the ``[gpis]`` thin-wall options that ``config`` leaves
-    off (``configs/thin_walls.toml`` sets them all), or "" when none is off."""
+    off (``configs/thin_walls.toml`` sets them all), or "" when none is off; ``interior_named``: the
+    warning already asks for ``interior = "medial"``."""
     advice = [text for off, text in (
         (config.sample_normal_weight == 0, "sample both sides: [gpis] sample_normal_weight = 0.1"),
-        (config.interior != "medial", 'place the interior sample inside the wall: [gpis] interior = "medial"'),
+        (config.interior != "medial" and not interior_named,
+         'place the interior sample inside the wall: [gpis] interior = "medial"'),
         (config.normal_targets != "thickness", 'fit walls thinner than the sample spacing as such: '
                                                '[gpis] normal_targets = "thickness"'),
     ) if off]
@@ -90,32 +124,42 @@ def fidelity_guard(model: gp.GPIS, source, config: gp.GPISConfig = gp.GPISConfig
       model: the fitted GPIS (metres).
       source: the :class:`~gpis_jax.objects.ObjectSource` it was fitted to (the truth).
       config: its ``[gpis]`` config: ``num_samples`` (for the advice), ``fidelity_points``,
-        ``fidelity_normal_deg`` (deg) and ``fidelity_distance_m`` (m).
-      warn: issue a ``UserWarning`` when a mean exceeds its threshold.
+        ``fidelity_normal_deg`` (deg), ``fidelity_distance_m`` (m), ``fidelity_phantom_m`` (m) and
+        ``fidelity_phantom_share``.
+      warn: issue a ``UserWarning`` when a statistic exceeds its threshold.
 
     Returns:
-      The :func:`fidelity` statistics plus ``loader_path`` (how the object's outward side was found),
+      The :func:`fidelity` statistics, the :func:`phantom_surface` ones, ``loader_path`` (how the object's outward side was found),
       ``thresholds`` (``normal_error_deg_mean``, ``distance_mm_mean``), ``within_thresholds``
       (bool), ``suggested_samples`` (an int when not within, else None) and ``warning`` (the
       message, or None): the ``gpis_fidelity`` block of ``results.json``.
     """
     stats = fidelity(model, dense_samples(source, count=config.fidelity_points))
+    stats.update(phantom_surface(model, source, config.fidelity_phantom_m))
     limit_mm = 1e3 * config.fidelity_distance_m
     normal_bad = stats["normal_error_deg_mean"] > config.fidelity_normal_deg
     distance_bad = stats["distance_mm_mean"] > limit_mm
-    within = not (normal_bad or distance_bad)
+    phantom_bad = stats["phantom_area_share"] > config.fidelity_phantom_share
+    within = not (normal_bad or distance_bad or phantom_bad)
     message = None
     if not within:
         excess = [f"mean normal error {stats['normal_error_deg_mean']:.1f} deg > {config.fidelity_normal_deg:g} deg"] if normal_bad else []
         excess += [f"mean distance {stats['distance_mm_mean']:.2f} mm > {limit_mm:g} mm"] if distance_bad else []
-        message = (f"GPIS of '{source.name}' fits its object poorly at {stats['held_out_points']} held-out surface "
-                   f"samples: {', '.join(excess)} (loader path: {source.loader_path}); grasps planned on it may miss "
+        excess += [f"{100 * stats['phantom_area_share']:.1f} % of its zero level lies more than "
+                   f"{1e3 * config.fidelity_phantom_m:g} mm off the real surface (> {100 * config.fidelity_phantom_share:g} %)"
+                   ] if phantom_bad else []
+        phantom_advice = ('; for surface off the object, place the interior sample inside it: [gpis] interior = "medial"'
+                          if phantom_bad and config.interior != "medial" else "")
+        message = (f"GPIS of '{source.name}' fits its object poorly: {', '.join(excess)} ({stats['held_out_points']} "
+                   f"held-out surface samples; loader path: {source.loader_path}); grasps planned on it may miss "
                    f"the real surface. Fit more GPIS points: --samples {suggested_samples(config.num_samples)} "
-                   f"(now {config.num_samples}; [gpis] num_samples)" + thin_wall_advice(config))
+                   f"(now {config.num_samples}; [gpis] num_samples)" + phantom_advice
+                   + thin_wall_advice(config, interior_named=bool(phantom_advice)))
         if warn:
             warnings.warn(message, stacklevel=2)
     return {**stats, "loader_path": source.loader_path,
-            "thresholds": {"normal_error_deg_mean": config.fidelity_normal_deg, "distance_mm_mean": limit_mm},
+            "thresholds": {"normal_error_deg_mean": config.fidelity_normal_deg, "distance_mm_mean": limit_mm,
+                           "phantom_area_share": config.fidelity_phantom_share},
             "within_thresholds": within, "suggested_samples": None if within else suggested_samples(config.num_samples),
             "warning": message}
 

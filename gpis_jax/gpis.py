@@ -110,6 +110,8 @@ class GPISConfig:
     fidelity_points: int = 2000  # held-out surface samples of the fidelity check (the gpis command and every sweep)
     fidelity_normal_deg: float = 15.0  # fidelity guard: warn when the mean normal error at held-out samples exceeds this (deg)
     fidelity_distance_m: float = 0.002  # fidelity guard: warn when the mean distance error at held-out samples exceeds this (m)
+    fidelity_phantom_m: float = 0.005  # fidelity guard, mesh objects: zero-level surface farther than this from the real surface is phantom (m)
+    fidelity_phantom_share: float = 0.01  # fidelity guard: warn when phantom surface exceeds this share of the zero level's area
 
     def validate(self, section: str = "gpis") -> None:
         require(self.interior in ("centre", "deepest", "medial"), section,
@@ -129,6 +131,8 @@ class GPISConfig:
         require(self.sample_normal_weight >= 0, section, "sample_normal_weight must be >= 0")
         require(self.fidelity_normal_deg > 0 and self.fidelity_distance_m > 0, section,
                 "fidelity_normal_deg and fidelity_distance_m must be > 0")
+        require(self.fidelity_phantom_m > 0 and 0 <= self.fidelity_phantom_share <= 1, section,
+                "fidelity_phantom_m must be > 0 and fidelity_phantom_share in [0, 1]")
 
 
 class GPIS(NamedTuple):

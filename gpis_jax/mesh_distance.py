@@ -169,6 +169,27 @@ class MeshDistance:
         """
         return self._winding_number(_query_points(points, self._where))
 
+    def closest(self, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(signed distance (N,), closest surface points (N, 3), outward normals there (N, 3))`` for
+        ``(N, 3)`` query points (metres; the sign as :meth:`__call__`). The normal is that of the
+        closest triangle (unit, outward by the mesh's winding), also where the closest point lies on
+        an edge or vertex: what a fingertip touching the mesh there would press against (a
+        zero-area closest triangle: the direction from the surface to the point, outward)."""
+        p = _query_points(points, self._where)
+        if len(p) == 0:
+            return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
+        sq, faces, nearest = self._tree.squared_distance(self._vertices, self._faces, p)
+        distance = np.sqrt(np.maximum(np.asarray(sq, dtype=np.float64), 0.0))
+        corners = self._vertices[self._faces[np.asarray(faces, dtype=np.int64)]]
+        nearest = np.asarray(nearest, dtype=np.float64)
+        inside = self._winding_number(p) > INSIDE_WINDING
+        normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        # a zero-area triangle has no normal: the outward direction from the surface to the point instead
+        away = np.where(inside[:, None], nearest - p, p - nearest)
+        normals = np.where(np.linalg.norm(normals, axis=1, keepdims=True) > 0, normals, away)
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+        return np.where(inside, -distance, distance), nearest, normals
+
     def _unsigned(self, p: np.ndarray) -> np.ndarray:
         if len(p) == 0:
             return np.zeros(0)

@@ -150,7 +150,8 @@ def cmd_gpis(args) -> int:
     f = report.summary["fidelity"]
     print(f"{report.summary['object']}: condition {report.summary['fit']['condition_number']:.3g}, "
           f"|l| mean {f['distance_mm_mean']:.2f} mm / max {f['distance_mm_max']:.2f} mm, "
-          f"normal error mean {f['normal_error_deg_mean']:.2f} deg / max {f['normal_error_deg_max']:.2f} deg")
+          f"normal error mean {f['normal_error_deg_mean']:.2f} deg / max {f['normal_error_deg_max']:.2f} deg, "
+          f"zero level off the surface by > {1e3 * f['phantom_m']:g} mm: {100 * f['phantom_area_share']:.1f} % of its area")
     return 0
 
 

@@ -4,8 +4,11 @@ Levels (each a per-pose flag of the FINAL configuration; ``[evaluation]`` holds 
 - ``converged``: the planner's own convergence test (fingertips on their attractors, normals within
   ``normal_tol_deg``, attractors on the zero level) with every joint inside its limits: the paper's
   planning success (Table I). For the baseline, its closing search's test (the same thresholds).
-- ``on_surface``: every fingertip within ``position_tol + surface_tol`` of the GPIS zero level
-  (first-order distance), joints inside their limits: a grasp exists at all.
+- ``on_surface``: every fingertip within ``position_tol + surface_tol`` of the object's surface,
+  joints inside their limits: a grasp exists at all. The surface is the object's MESH when it came
+  from one (exact distance, ``contact_distance``), else the GPIS zero level (first order): the GPIS
+  fitted to ~60 samples can grow sheets of zero level centimetres off the real surface (the banana's
+  concave side), and a fingertip resting on such a sheet touches nothing.
 - ``collision_free``: no hand point deeper than ``penetration_tol`` inside the object.
   ``penetration`` is the deepest signed distance of the link sample points (all links, the
   fingertips included): on the object's MESH when it came from one (exact, ``gpis_jax.mesh_distance``),
@@ -13,7 +16,8 @@ Levels (each a per-pose flag of the FINAL configuration; ``[evaluation]`` holds 
 - ``self_collision_free``: no link-link overlap deeper than ``penetration_tol`` between the real
   link geoms (MuJoCo C, :func:`hands.collision.self_penetration_mujoco`), pairs that touch by design excepted.
 - ``force_closure``: Ferrari-Canny epsilon > 0 with the ``[quality]`` friction (paper: CoF 0.6), at
-  the grasp's contacts: the fingertip positions with the GPIS's inward normals there.
+  the grasp's contacts: the fingertip positions with the inward normals of the judging surface there
+  (the mesh's closest triangle when there is a mesh, else the GPIS normal); ``quality`` is that epsilon.
 - ``feasible`` = on_surface & collision_free & self_collision_free & force_closure: a grasp a hand
   can take. It does NOT require ``converged``: the 10-degree normal alignment is the planner's stopping
   test, not a property a grasp needs, so the baseline and the planner are judged alike.
@@ -63,7 +67,9 @@ class GraspResult(NamedTuple):
     """Per pose (leading axis B): palm_pos (B,3) m, palm_rot (B,3,3), q (B,dof) rad; the level flags
     (B,) of the module docstring; reason (B,) int (planner.REASONS), steps (B,), position_error (B,n)
     m, normal_error_deg (B,n) (the planner's last measured deviations), contact_points (B,n,3) m
-    (the fingertips), contact_normals (B,n,3) (outward GPIS normals there), attractors (B,n,3) m,
+    (the fingertips), contact_normals (B,n,3) (outward GPIS normals there), contact_distance (B,n) m
+    (each fingertip's signed distance to the surface that judges contact: the mesh when the object
+    came from one, else the GPIS, first order), attractors (B,n,3) m,
     contact_variance (B,n) (Eq. 6 at the attractors, clamped), variance_negative (B,n), penetration
     (B,) m (deepest link point inside the object, 0 when outside), self_penetration (B,) m (deepest
     link-link overlap), within_limits (B,), quality (B,) Ferrari-Canny epsilon (0 unless on_surface);
@@ -85,6 +91,7 @@ class GraspResult(NamedTuple):
     normal_error_deg: np.ndarray
     contact_points: np.ndarray
     contact_normals: np.ndarray
+    contact_distance: np.ndarray
     attractors: np.ndarray
     contact_variance: np.ndarray
     variance_negative: np.ndarray
@@ -144,14 +151,19 @@ def summarize(problem: Problem, states: PlannerState, config: Config = Config(),
     states = jax.tree_util.tree_map(np.asarray, states)
     if mesh_distance is not None:
         penetration = np.maximum(-mesh_distance(points.reshape(-1, 3)).reshape(points.shape[:2]).min(axis=1), 0.0)
+        # contacts judged on the real surface: the GPIS zero level can have sheets centimetres off it
+        contact_distance, _, mesh_normals = mesh_distance.closest(tips.reshape(-1, 3))
+        contact_distance = contact_distance.reshape(tips.shape[:2])
+        judged_normals = mesh_normals.reshape(tips.shape).astype(tip_normals.dtype)
     else:
         penetration = gpis_depth
+        contact_distance, judged_normals = tip_distance, tip_normals
     self_penetration, _ = self_penetration_mujoco(problem.hand, states.q)
     tol = config.evaluation.penetration_tol
     converged = (states.reason == CONVERGED) & within
-    on_surface = within & np.all(np.abs(tip_distance) <= tolerances.position_tol + tolerances.surface_tol, axis=1)
+    on_surface = within & np.all(np.abs(contact_distance) <= tolerances.position_tol + tolerances.surface_tol, axis=1)
     centre = problem.gpis.centre
-    epsilon = np.asarray(epsilon_batch(*_pad_rows((tips, -tip_normals), rows), centre,
+    epsilon = np.asarray(epsilon_batch(*_pad_rows((tips, -judged_normals), rows), centre,
                                        torque_scale(problem.surface_points, centre), config.quality))[:count]
     quality = np.where(on_surface, epsilon, 0.0)
     collision_free = penetration < tol
@@ -164,6 +176,7 @@ def summarize(problem: Problem, states: PlannerState, config: Config = Config(),
         force_closure=force_closure, feasible=feasible,
         reason=states.reason, steps=states.steps, position_error=states.position_error,
         normal_error_deg=np.degrees(states.normal_error), contact_points=tips, contact_normals=tip_normals,
+        contact_distance=np.asarray(contact_distance, tip_distance.dtype),
         attractors=states.attractors, contact_variance=variance, variance_negative=negative,
         penetration=penetration, self_penetration=np.asarray(self_penetration), within_limits=within, quality=quality,
         attempt=np.zeros(len(converged), np.int32), attempt_feasible=feasible[:, None],
@@ -266,6 +279,7 @@ def results_document(result: GraspResult, *, hand, object_name: str, object_sour
         "method": method,
         **result_rates(result),
         "penetration_source": penetration_source,
+        "contact_source": penetration_source,  # on_surface and force closure are judged on the same surface
         "gpis": dataclasses.asdict(fit_report),
         "gpis_fidelity": fidelity,
         "torque_scale_m": torque_scale_m,

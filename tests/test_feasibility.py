@@ -251,7 +251,9 @@ def test_levels_are_consistent_on_a_small_sweep(config_name):
                                   & result.self_collision_free & result.force_closure)
     np.testing.assert_array_equal(result.force_closure, result.quality > 0)
     np.testing.assert_array_equal(result.collision_free, result.penetration < Config().evaluation.penetration_tol)
-    assert summary["penetration_source"] == "mesh"
+    assert summary["penetration_source"] == summary["contact_source"] == "mesh"
+    tolerance = config.planner.position_tol + config.planner.surface_tol
+    assert np.all(np.abs(result.contact_distance[result.on_surface]) <= tolerance)  # fingertips on the mesh
     assert summary["feasible_rate"] == pytest.approx(result.feasible.mean())
     assert result.converged.any(), "the sphere should be graspable from some of 9 poses"
     assert np.all(result.on_surface[result.converged]), "a converged plan has its fingertips on the surface"
@@ -339,6 +341,44 @@ def test_palm_inside_the_object_is_never_feasible(sphere_problem):
         # either the hand left the object, or the pose is not counted feasible
         assert (result.penetration[k] < config.evaluation.penetration_tol) or not result.feasible[k]
     assert not np.any(result.feasible & (result.penetration >= config.evaluation.penetration_tol))
+
+
+def test_contacts_are_judged_on_the_mesh_when_there_is_one(sphere_problem):
+    """A fingertip on the GPIS zero level but off the real surface touches nothing: with a mesh,
+    ``on_surface`` and force closure are judged on the mesh. Judged on a mesh through the three
+    fingertips (a hull with the tips as vertices), a start pose far from the sphere's GPIS is on the
+    surface; the same mesh moved 2 cm is not, nor is the GPIS alone."""
+    import trimesh
+
+    from gpis_jax.mesh_distance import MeshDistance
+
+    problem, fitted = sphere_problem
+    config = Config()
+    palm_pos = np.asarray(fitted.model.centre) - np.asarray(problem.hand.approach_axis) * 0.2
+    states = jax.tree_util.tree_map(lambda x: x[None], _state_at(problem, palm_pos, np.eye(3)))
+    tips = np.asarray(summarize(problem, states, config).contact_points[0])
+    behind = tips.mean(0) + 0.03 * np.asarray(problem.hand.approach_axis)  # a fourth vertex behind the tips
+    hull = trimesh.Trimesh(np.vstack([tips, behind])).convex_hull
+    on_gpis = summarize(problem, states, config)
+    on_hull = summarize(problem, states, config, mesh_distance=MeshDistance(hull))
+    moved = summarize(problem, states, config, mesh_distance=MeshDistance(hull.copy().apply_translation([0.02, 0, 0])))
+    assert not on_gpis.on_surface[0]
+    assert on_hull.on_surface[0] and np.all(np.abs(on_hull.contact_distance[0]) < 1e-9)
+    assert not moved.on_surface[0] and not moved.feasible[0]
+    # the GPIS normals are what the planner saw; the contact_distance and epsilon come from the mesh
+    np.testing.assert_array_equal(on_hull.contact_normals, on_gpis.contact_normals)
+
+
+def test_mesh_closest_points_and_normals_of_a_box():
+    import trimesh
+
+    from gpis_jax.mesh_distance import MeshDistance
+
+    box = trimesh.creation.box(extents=[0.1, 0.06, 0.04])
+    distance, nearest, normals = MeshDistance(box).closest(np.array([[0.08, 0.0, 0.0], [0.0, 0.0, 0.015], [0.0, 0.0, -0.05]]))
+    np.testing.assert_allclose(distance, [0.03, -0.005, 0.03], atol=1e-12)
+    np.testing.assert_allclose(nearest, [[0.05, 0.0, 0.0], [0.0, 0.0, 0.02], [0.0, 0.0, -0.02]], atol=1e-12)
+    np.testing.assert_allclose(normals, [[1.0, 0, 0], [0, 0, 1.0], [0, 0, -1.0]], atol=1e-12)
 
 
 def test_paper_toml_is_the_paper_method():

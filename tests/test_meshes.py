@@ -279,7 +279,7 @@ def test_fidelity_guard_warns_on_a_poor_fit_and_passes_a_good_one(files):
         check = fidelity_guard(fitted.model, fitted.source, config)
     assert not check["within_thresholds"] and check["suggested_samples"] == suggested_samples(60) == 150
     assert check["normal_error_deg_mean"] > 15 and check["loader_path"] == "closed" and check["held_out_points"] == 2000
-    assert check["thresholds"] == {"normal_error_deg_mean": 15.0, "distance_mm_mean": 2.0}
+    assert check["thresholds"] == {"normal_error_deg_mean": 15.0, "distance_mm_mean": 2.0, "phantom_area_share": 0.01}
     good = fit_object("sphere", config)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -288,6 +288,22 @@ def test_fidelity_guard_warns_on_a_poor_fit_and_passes_a_good_one(files):
     strict = gp.GPISConfig(fidelity_distance_m=1e-6)
     with pytest.warns(UserWarning, match=r"mean distance .* mm > 0.001 mm"):
         assert not fidelity_guard(good.model, good.source, strict)["within_thresholds"]
+
+
+def test_fidelity_guard_sees_zero_level_surface_off_the_object():
+    """Held-out surface samples cannot see a sheet of zero level away from the object; the phantom
+    check can. The banana's 60-sample GPIS with the interior sample at the deepest point by the
+    samples (the cloud-based rule) grows one on the concave side, centimetres off the mesh; with the
+    interior sample placed by the mesh (``interior = "medial"``) it has none."""
+    deepest = gp.GPISConfig(interior="deepest")
+    fitted = fit_object("banana", deepest)
+    with pytest.warns(UserWarning, match=r"% of its zero level lies more than 5 mm off the real surface.*interior = \"medial\""):
+        check = fidelity_guard(fitted.model, fitted.source, deepest)
+    assert check["phantom_area_share"] > 0.05 and check["phantom_distance_mm_max"] > 20 and not check["within_thresholds"]
+    medial = gp.GPISConfig(interior="medial")
+    fitted = fit_object("banana", medial)
+    check = fidelity_guard(fitted.model, fitted.source, medial, warn=False)
+    assert check["phantom_area_share"] < 0.01 and check["phantom_distance_mm_max"] < 5 and check["within_thresholds"]
 
 
 def test_thin_bowl_fits_within_10_deg_at_150_samples_with_its_interior_sample_in_the_wall(files):

@@ -70,6 +70,7 @@ def hand_made_sweeps(monkeypatch):
         count, n, dof = 2, hand.n_fingers, hand.dof
         shapes = {"palm_pos": (count, 3), "palm_rot": (count, 3, 3), "q": (count, dof), "position_error": (count, n),
                   "normal_error_deg": (count, n), "contact_points": (count, n, 3), "contact_normals": (count, n, 3),
+                  "contact_distance": (count, n),
                   "attractors": (count, n, 3), "contact_variance": (count, n), "variance_negative": (count, n),
                   "attempt_feasible": (count, 1), "attempt_planned": (count, 1)}
         fields = {name: np.zeros(shapes.get(name, (count,))) for name in GraspResult._fields}

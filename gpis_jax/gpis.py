@@ -102,7 +102,7 @@ class GPISConfig:
     rbf_amplitude: float = 1.0  # RBF prior variance of l
     duplicate_tol: float = 1e-4  # points closer than this fraction of p_max are merged
     min_points: int = 10  # fewer surface points than this is an error
-    interior: str = "deepest"  # interior sample (Eq. 11): "centre" (the paper: the centre, l = -1), "deepest" (the centre if inside, else a deep point by the samples; l = -1) or "medial" (as deepest, judged by the mesh, l = -depth/p_max: for thin walls)
+    interior: str = "medial"  # interior sample (Eq. 11): "centre" (the paper: the centre, l = -1), "deepest" (the centre if inside, else a deep point by the samples; l = -1; configs/paper.toml) or "medial" (as deepest, judged by the mesh or the whole cloud, l = -depth/p_max: no zero-level sheets off the object, thin walls)
     normal_targets: str = "unit"  # normal targets of the surface samples (Eq. 10): "unit" (the paper: the outward unit normal) or "thickness" (beyond the paper, for thin walls: scaled by min(1, h/delta), h the half-thickness of the material behind the sample, delta the samples' spacing; the "medial" interior target rounded to match)
     sample_seed: int = 0  # seed of the surface sampling
     sample_normal_weight: float = 0.0  # farthest-point sampling distance^2 = |dp|^2 + (w p_max)^2 |dn|^2: w > 0 (e.g. 0.1) samples both sides of thin walls; 0: plain distance (the paper's even spread)

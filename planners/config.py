@@ -50,7 +50,7 @@ class PlannerConfig:
     attractor_spacing: float = 1.0  # attractors of different fingers keep this many fingertip widths apart (0: off, the paper)
     k_spacing: float = 0.5  # share of a spacing violation corrected per step
     opposition_gain: float = 1.0  # attractors drift so that the contact normals oppose each other (0: off, the paper)
-    opposition: str = "force"  # what the opposition term balances: "force" (the contact normals alone) or "wrench" (also the contacts' friction-cone wrenches, torques included: drives to force closure; planners/attractors.py)
+    opposition: str = "wrench"  # what the opposition term balances: "force" (the contact normals alone) or "wrench" (also the contacts' friction-cone wrenches, torques included: drives to force closure; planners/attractors.py)
     opposition_friction: float = 0.45  # "wrench": coefficient of friction of the planning cones (4 edges; 0: frictionless): 3/4 of [quality] friction, so a grasp the planner balances is in force closure with a margin
     opposition_tol: float = 0.0001  # converged also needs every attractor's opposition slide below this per step (m; "wrench" only; inf: off)
     attractor_init: str = "opposed"  # attractor start: "centre" (the paper's ray toward the interior, Fig. 4), "pad_normal" (first along the pad normal) or "opposed" (pad_normal, and the opposing finger's on the far side)
@@ -342,12 +342,15 @@ PAPER_GRID = dict(up="polar", attempts=1)
 """The ``[grid]`` switches of the paper's method: the palm's up axis along e_phi (Sec. IV-B)."""
 PAPER_BASELINE = dict(approach="fixed", num_directions=64)
 """The ``[baseline]`` of the paper's method: the palm fixed at the grid pose (Sec. IV-C), as before the search."""
+PAPER_GPIS = dict(interior="deepest")
+"""The ``[gpis]`` of the paper's method as its tables were run here: the interior sample at the centre when
+inside, else at a deep point by the samples, target -1 (Eq. 11; the default ``"medial"`` came later)."""
 
 
 def paper_method(config: Config) -> Config:
     """``config`` with the paper's unmodified planning method (every beyond-the-paper term off)."""
     config = _replace_section(_replace_section(config, "planner", **PAPER_METHOD), "grid", **PAPER_GRID)
-    return _replace_section(config, "baseline", **PAPER_BASELINE)
+    return _replace_section(_replace_section(config, "baseline", **PAPER_BASELINE), "gpis", **PAPER_GPIS)
 
 
 def shipped_config(name: str) -> Path:

@@ -27,8 +27,10 @@ def ellipsoid_cloud(count=60, axes=(0.05, 0.03, 0.08), seed=0):
 
 @pytest.fixture(scope="module")
 def fitted():
+    """Eq. 11's interior target l = -1 (``interior = "deepest"``; the default ``"medial"`` targets
+    -depth / p_max instead: test_medial_interior_rule_targets_minus_the_normalised_depth)."""
     points, normals = ellipsoid_cloud()
-    return gp.fit(points, normals), points, normals
+    return gp.fit(points, normals, gp.GPISConfig(interior="deepest")), points, normals
 
 
 def test_fit_reproduces_training_values_and_normals(fitted):

@@ -16,13 +16,13 @@ inputs X").
 Where the interior sample goes (``[gpis] interior``). The paper puts it at the cloud centre
 with ``y = -1`` (``"centre"``, Eq. 11). For a non-convex object the centre can lie *outside* the
 object (a curved banana: its centre is in the concave bay; a bowl: in its cavity), and the GP then
-grows a spurious blob of surface around it. The default ``"deepest"`` keeps the paper's rule whenever
+grows a spurious blob of surface around it. ``"deepest"`` (``configs/paper.toml``) keeps the paper's rule whenever
 the centre is inside (judged from the samples: the centre is behind the tangent planes of its 3
 nearest samples) and otherwise moves the interior sample to the candidate ``p_i - t n_i`` (t from 2%
 to 30% of p_max) that is inside and farthest from every surface sample: a point near the medial axis;
 its target stays -1.
 
-``"medial"`` (for thin walls and scans; beyond the paper): the same search, but "inside" and "deep"
+``"medial"`` (the default; beyond the paper): the same search, but "inside" and "deep"
 come from the mesh's exact signed distance when the object has a mesh (:func:`fit`'s
 ``signed_distance``, :class:`~gpis_jax.mesh_distance.MeshDistance`; the samples alone misjudge thin
 walls: behind the tangent planes of the nearest samples can be the cavity of a bowl), candidates
@@ -31,9 +31,10 @@ start at 0.2% of p_max (geometrically spaced, so a 3 mm wall has some), and the 
 ``|dl/dx| = 1``, and a -1 two millimetres inside a wall contradicts them. Measured at 2,000 held-out
 samples (``benchmarks/meshes.py``'s shapes, ``sample_normal_weight = 0.1``, 150 points): mean normal
 error of the thin bowl 11.9 -> 6.9 deg, of the mug 14.8 -> 11.4 deg; of the banana at 60 points
-(same sampling) 3.5 -> 0.7 deg. It is not the default: every published table was measured with
-``"deepest"``, and planning on it (H200, 400 poses, 2026-12-21, README) took dora x banana from 58 to 93 %
-feasible but allegro x banana from 91 to 29 % (its converged grasps there lack force closure). The
+(same sampling) 3.5 -> 0.7 deg. With ``"deepest"``'s -1 target, the banana's 60-point zero level has
+sheets off the object (23 % of its area more than 5 mm off the mesh, up to 46 mm; with ``"medial"``
+none; :func:`gpis_jax.fidelity.phantom_surface`), and fingertips planned onto them touch nothing:
+hence the default since 2026-12-22 (README, "Results: contacts judged on the mesh"). The
 normalisation (Eq. 9) uses the centre in every rule.
 
 Normal targets of thin walls (``[gpis] normal_targets``). With ``"unit"`` (Eq. 10, the paper) the

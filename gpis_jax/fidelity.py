@@ -70,13 +70,16 @@ def fidelity(model: gp.GPIS, held_out: SurfaceSamples) -> dict:
 PHANTOM_RESOLUTION = 48  # marching-cubes grid of the phantom check (about 0.5-1.5 s per object on 2 CPU cores)
 
 
-def phantom_surface(model: gp.GPIS, source, phantom_m: float, resolution: int = PHANTOM_RESOLUTION) -> dict:
+def phantom_surface(model: gp.GPIS, source, phantom_m: float, resolution: int = PHANTOM_RESOLUTION, *,
+                    mesh_distance=None) -> dict:
     """Where the GPIS zero level strays from the real object: the share of its area (marching cubes,
     ``resolution``^3) farther than ``phantom_m`` (m) from the object's surface (the mesh, exact
     distance; for a cloud, the nearest cloud point, which overstates the distance by up to half the
     cloud's spacing). Held-out surface samples cannot see such sheets (they lie on the real surface);
     a fingertip resting on one touches nothing. Returns ``phantom_area_share``, ``phantom_distance_mm_max``
-    (the farthest zero-level triangle centre), ``zero_level_area_m2`` and ``phantom_m``."""
+    (the farthest zero-level triangle centre), ``zero_level_area_m2`` and ``phantom_m``.
+    ``mesh_distance``: the source mesh's :class:`~gpis_jax.mesh_distance.MeshDistance` if the caller
+    has one (else built here)."""
     try:
         zero = zero_level_mesh(model, resolution=resolution)
     except PointCloudError:  # no zero crossing at all: everything is off
@@ -84,9 +87,11 @@ def phantom_surface(model: gp.GPIS, source, phantom_m: float, resolution: int = 
                 "phantom_m": phantom_m}
     centres, areas = zero.triangles_center, zero.area_faces
     if source.mesh is not None:
-        from .mesh_distance import MeshDistance
+        if mesh_distance is None:
+            from .mesh_distance import MeshDistance
 
-        distance = np.abs(MeshDistance(source.mesh, name=source.name)(centres))
+            mesh_distance = MeshDistance(source.mesh, name=source.name)
+        distance = np.abs(mesh_distance(centres))
     else:
         from scipy.spatial import cKDTree
 
@@ -117,7 +122,8 @@ def thin_wall_advice(config: gp.GPISConfig, *, interior_named: bool = False) -> 
     return f"; for thin walls also {'; '.join(advice)}; all of them: --config thin_walls" if advice else ""
 
 
-def fidelity_guard(model: gp.GPIS, source, config: gp.GPISConfig = gp.GPISConfig(), *, warn: bool = True) -> dict:
+def fidelity_guard(model: gp.GPIS, source, config: gp.GPISConfig = gp.GPISConfig(), *, warn: bool = True,
+                   mesh_distance=None) -> dict:
     """Measure ``model`` at ``config.fidelity_points`` held-out surface samples of ``source`` and judge it.
 
     Args:
@@ -127,6 +133,7 @@ def fidelity_guard(model: gp.GPIS, source, config: gp.GPISConfig = gp.GPISConfig
         ``fidelity_normal_deg`` (deg), ``fidelity_distance_m`` (m), ``fidelity_phantom_m`` (m) and
         ``fidelity_phantom_share``.
       warn: issue a ``UserWarning`` when a statistic exceeds its threshold.
+      mesh_distance: the source mesh's ``MeshDistance`` for the phantom check, if the caller has one.
 
     Returns:
       The :func:`fidelity` statistics, the :func:`phantom_surface` ones, ``loader_path`` (how the object's outward side was found),
@@ -135,7 +142,7 @@ def fidelity_guard(model: gp.GPIS, source, config: gp.GPISConfig = gp.GPISConfig
       message, or None): the ``gpis_fidelity`` block of ``results.json``.
     """
     stats = fidelity(model, dense_samples(source, count=config.fidelity_points))
-    stats.update(phantom_surface(model, source, config.fidelity_phantom_m))
+    stats.update(phantom_surface(model, source, config.fidelity_phantom_m, mesh_distance=mesh_distance))
     limit_mm = 1e3 * config.fidelity_distance_m
     normal_bad = stats["normal_error_deg_mean"] > config.fidelity_normal_deg
     distance_bad = stats["distance_mm_mean"] > limit_mm

@@ -176,13 +176,9 @@ class MeshDistance:
         an edge or vertex: what a fingertip touching the mesh there would press against (a
         zero-area closest triangle: the direction from the surface to the point, outward)."""
         p = _query_points(points, self._where)
-        if len(p) == 0:
-            return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
-        sq, faces, nearest = self._tree.squared_distance(self._vertices, self._faces, p)
-        distance = np.sqrt(np.maximum(np.asarray(sq, dtype=np.float64), 0.0))
-        corners = self._vertices[self._faces[np.asarray(faces, dtype=np.int64)]]
-        nearest = np.asarray(nearest, dtype=np.float64)
-        inside = self._winding_number(p) > INSIDE_WINDING
+        distance, faces, nearest = self._nearest(p)
+        inside = self._inside(p)
+        corners = self._vertices[self._faces[faces]]
         normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         # a zero-area triangle has no normal: the outward direction from the surface to the point instead
         away = np.where(inside[:, None], nearest - p, p - nearest)
@@ -190,11 +186,20 @@ class MeshDistance:
         normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
         return np.where(inside, -distance, distance), nearest, normals
 
-    def _unsigned(self, p: np.ndarray) -> np.ndarray:
+    def _nearest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(distance (N,), closest triangle index (N,), closest point (N, 3))`` of the AABB tree."""
         if len(p) == 0:
-            return np.zeros(0)
-        sq, _, _ = self._tree.squared_distance(self._vertices, self._faces, p)
-        return np.sqrt(np.maximum(np.asarray(sq, dtype=np.float64), 0.0))
+            return np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 3))
+        sq, faces, nearest = self._tree.squared_distance(self._vertices, self._faces, p)
+        return (np.sqrt(np.maximum(np.asarray(sq, dtype=np.float64), 0.0)), np.asarray(faces, dtype=np.int64),
+                np.asarray(nearest, dtype=np.float64).reshape(-1, 3))
+
+    def _unsigned(self, p: np.ndarray) -> np.ndarray:
+        return self._nearest(p)[0]
+
+    def _inside(self, p: np.ndarray) -> np.ndarray:
+        """``(N,)`` bool: the inside test of the sign, ``w > 1/2``."""
+        return self._winding_number(p) > INSIDE_WINDING
 
     def _winding_number(self, p: np.ndarray) -> np.ndarray:
         if len(p) == 0:
@@ -218,10 +223,7 @@ class MeshDistance:
         """
         p = _query_points(points, self._where)
         distance = self._unsigned(p)
-        if len(p) == 0:
-            return distance
-        inside = self._winding_number(p) > INSIDE_WINDING
-        return np.where(inside, -distance, distance)
+        return np.where(self._inside(p), -distance, distance)
 
 
 def mesh_signed_distance(mesh, points) -> np.ndarray:

@@ -84,13 +84,13 @@ def prepare_sweep(hand, object_spec: str, config: Config = Config(), *, scale: f
     problem. ``hand``: a loaded :class:`hands.kinematics.Hand` or a hand spec (name or TOML path)."""
     started = time.perf_counter()
     model, fit_report, samples, source = fit_object(object_spec, config.gpis, scale=scale, name=name)
-    fidelity = fidelity_guard(model, source, config.gpis)
+    mesh_distance = MeshDistance(source.mesh, name=source.name) if source.mesh is not None else None
+    fidelity = fidelity_guard(model, source, config.gpis, mesh_distance=mesh_distance)
     model = model.astype(dtype)
     hand = load_hand(hand) if isinstance(hand, str) else hand
     grid = palm_grid(hand, samples.points, np.asarray(model.centre), config.grid)
     problem = make_problem(hand, model, samples.points, dtype)
     starts = attempt_starts(hand, grid, config.grid.attempts)
-    mesh_distance = MeshDistance(source.mesh, name=source.name) if source.mesh is not None else None
     return Prepared(model, fit_report, fidelity, samples, source, grid, starts, problem, mesh_distance, started)
 
 

@@ -1,6 +1,7 @@
 """Physics validation throughput and held rates per hand x object (issue 10).
 
-    python -m benchmarks.validation --sweeps DIR [DIR ...] [--backends rollout,loop] [--squeeze both] --out FILE.json
+    python -m benchmarks.validation --sweeps DIR [DIR ...] [--backends rollout,loop,mjx] [--squeeze both]
+        [--batch N] --out FILE.json
 
 For each sweep directory (``gpis-grasp sweep --out DIR``) validates its feasible-or-converged grasps
 (the ``[validation]`` defaults) and reports, per back end, grasps validated per second (simulation
@@ -8,7 +9,9 @@ only, and with scene building) and simulated steps per second; per squeeze (``fi
 the paper's 4 degrees plus a 1 cm push of each fingertip; ``paper``: the 4 degrees alone) the held
 rates in test A (lift) and test B (six-direction push) among the feasible and among the converged
 grasps. The method column says whether the sweep ran the improved planner or the paper's
-(``configs/paper.toml``: the clearance gains are 0). Prints a markdown table, writes the rows.
+(``configs/paper.toml``: the clearance gains are 0). ``agreement``: the share of grasps whose
+outcome equals the first back end's (the C back ends agree exactly; MJX approximately). Prints a
+markdown table, writes the rows.
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # from a checkout: benchmarks.* importable
 
@@ -42,7 +47,8 @@ def _percent(value) -> str:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sweeps", nargs="+", required=True, help="sweep directories")
-    parser.add_argument("--backends", default="rollout,loop", help="comma-separated: rollout, loop (timing)")
+    parser.add_argument("--backends", default="rollout,loop", help="comma-separated: rollout, loop, mjx (timing)")
+    parser.add_argument("--batch", type=int, default=None, help="grasps simulated together (default: the config's)")
     parser.add_argument("--squeeze", default="field,paper", help="comma-separated squeezes: field (default config), paper")
     parser.add_argument("--limit", type=int, default=None, help="validate at most this many grasps per sweep")
     parser.add_argument("--out", required=True)
@@ -50,16 +56,21 @@ def main(argv=None):
     backends, squeezes = parse_list(args.backends), parse_list(args.squeeze)
     rows = []
     print("| method | hand | object | squeeze | back end | validated (feasible / converged) | held A / B among feasible "
-          "| held A / B among converged | grasps/s (sim) | grasps/s (total) | steps/s |", flush=True)
-    print("|---" * 11 + "|", flush=True)
+          "| held A / B among converged | grasps/s (sim) | grasps/s (total) | steps/s | agreement |", flush=True)
+    print("|---" * 12 + "|", flush=True)
+    batch = {} if args.batch is None else {"batch": args.batch}
     for folder in args.sweeps:
         summary = json.loads((Path(folder) / "results.json").read_text())
+        first_outcome = None
         for squeeze in squeezes:
             for k, backend in enumerate(backends):
                 if squeeze != squeezes[0] and k > 0:
                     continue  # the other back ends only for timing, on the first squeeze
-                config = dataclasses.replace(ValidationConfig(), backend=backend, **SQUEEZES[squeeze])
-                document = validate_sweep(folder, config, limit=args.limit).document
+                config = dataclasses.replace(ValidationConfig(), backend=backend, **SQUEEZES[squeeze], **batch)
+                run = validate_sweep(folder, config, limit=args.limit)
+                document, outcome = run.document, run.arrays["outcome"]
+                if k == 0:
+                    first_outcome = outcome
                 feasible, converged = document["by_group"]["feasible"], document["by_group"]["converged"]
                 timing = document["timing"]
                 row = {
@@ -76,6 +87,7 @@ def main(argv=None):
                     "steps_per_s": timing["steps_per_s"], "wall_s": timing["wall_s"],
                     "wall_s_total": timing["wall_s_total"], "collision_geometry": document["scene"]["collision_geometry"],
                     "object_pieces": document["scene"]["object_pieces"],
+                    "agreement": float(np.mean(outcome == first_outcome)) if len(outcome) else None,
                 }
                 rows.append(row)
                 print(f"| {row['method']} | {row['hand']} | {row['object']} | {squeeze} | {backend} ({row['threads']}) "
@@ -83,7 +95,7 @@ def main(argv=None):
                       f"| {_percent(row['held_lift_feasible'])} / {_percent(row['held_push_feasible'])} "
                       f"| {_percent(row['held_lift_converged'])} / {_percent(row['held_push_converged'])} "
                       f"| {row['grasps_per_s_simulation']:.2f} | {row['grasps_per_s_total']:.2f} "
-                      f"| {row['steps_per_s']:.0f} |", flush=True)
+                      f"| {row['steps_per_s']:.0f} | {_percent(row['agreement'])} |", flush=True)
     write_results(args.out, "validation", {"sweeps": args.sweeps, "backends": backends, "squeezes": squeezes,
                                            "limit": args.limit, "config": dataclasses.asdict(ValidationConfig())}, rows)
 

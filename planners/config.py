@@ -200,7 +200,7 @@ class ValidationConfig:
 
     tests: str = "lift,push"  # tests per grasp, comma-separated: "lift" (A: lift 10 cm under gravity, hold) and/or "push" (B: six forces, gravity off)
     grasps: str = "feasible_or_converged"  # sweep poses validated: "feasible", "converged", "feasible_or_converged" or "all"
-    backend: str = "rollout"  # "rollout" (mujoco.rollout: threaded C++ rollouts) or "loop" (a plain Python loop over mj_step)
+    backend: str = "rollout"  # "rollout" (mujoco.rollout: threaded C++ rollouts), "loop" (a plain Python loop over mj_step) or "mjx" (MuJoCo MJX on JAX's default device)
     threads: int = 0  # rollout threads (0: every CPU core)
     batch: int = 16  # grasps simulated together (each runs 1 + 7 rollouts)
     timestep: float = 0.002  # simulation step (s; the hand MJCFs' own)
@@ -244,7 +244,8 @@ class ValidationConfig:
                 f"tests must name 'lift' and/or 'push' (comma-separated), got {self.tests!r}")
         require(self.grasps in ("feasible", "converged", "feasible_or_converged", "all"), section,
                 f"grasps must be 'feasible', 'converged', 'feasible_or_converged' or 'all', got {self.grasps!r}")
-        require(self.backend in ("rollout", "loop"), section, f"backend must be 'rollout' or 'loop', got {self.backend!r}")
+        require(self.backend in ("rollout", "loop", "mjx"), section,
+                f"backend must be 'rollout', 'loop' or 'mjx', got {self.backend!r}")
         require(self.condim in (4, 6), section, f"condim must be 4 or 6, got {self.condim}")
         require(self.threads >= 0 and self.batch >= 1, section, "threads must be >= 0 and batch >= 1")
         require(self.coacd_max_hulls == -1 or self.coacd_max_hulls >= 1, section, "coacd_max_hulls must be -1 or >= 1")

@@ -26,7 +26,9 @@ Scene (built with ``mujoco.MjSpec`` from the hand's own MJCF; :func:`build_scene
 Rollouts (:class:`Simulator`): open-loop controls per step = finger servo targets, the mocap pose
 and an external force at the object's centre of mass (``xfrc_applied``). Two back ends, same
 results: ``"rollout"`` (``mujoco.rollout``, MuJoCo's C++ threaded rollouts over a thread pool) and
-``"loop"`` (a plain Python loop over ``mj_step``, one thread).
+``"loop"`` (a plain Python loop over ``mj_step``, one thread); and ``"mjx"`` (:mod:`planners.mjx_rollout`:
+MuJoCo MJX, one jitted ``vmap`` over the batch on JAX's default device, float32 unless x64; its own
+collision routines, so outcomes agree with the C back ends only approximately).
 
 Frames: the world frame is the planning run's (object mesh coordinates); a palm pose maps palm to
 world, ``x_world = palm_pos + palm_rot @ x_palm`` (:mod:`hands.kinematics`). Metres, radians,
@@ -52,7 +54,7 @@ from .config import ValidationConfig
 STATE_SPEC = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
 CONTROL_SPEC = int(mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_XFRC_APPLIED
                    | mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT)
-BACKENDS = ("rollout", "loop")
+BACKENDS = ("rollout", "loop", "mjx")
 TARGET_BODY = "gpis_palm_target"
 OBJECT_BODY = "gpis_object"
 
@@ -371,7 +373,8 @@ def build_scene(hand: Hand, pieces=None, mesh=None, config: ValidationConfig = V
 
 class Simulator:
     """Batched open-loop rollouts in a :class:`Scene` (module docstring): ``backend`` "rollout"
-    (``mujoco.rollout`` on ``threads`` threads; 0: all CPU cores) or "loop" (Python, one thread)."""
+    (``mujoco.rollout`` on ``threads`` threads; 0: all CPU cores), "loop" (Python, one thread) or
+    "mjx" (MJX on JAX's default device; ``threads`` unused)."""
 
     def __init__(self, scene: Scene, backend: str = "rollout", threads: int = 0):
         if backend not in BACKENDS:
@@ -379,7 +382,12 @@ class Simulator:
         self.scene, self.backend = scene, backend
         self.threads = max(1, threads or os.cpu_count() or 1) if backend == "rollout" else 1
         self._datas = [mujoco.MjData(scene.model) for _ in range(self.threads)]
-        self._pool = None
+        self._pool = self._mjx = None
+        if backend == "mjx":
+            from .mjx_rollout import MjxRollouts
+
+            self._mjx = MjxRollouts(scene.model, scene.model_gravity, _state_offsets(scene.model, STATE_SPEC),
+                                    _state_offsets(scene.model, CONTROL_SPEC))
         if backend == "rollout":
             from mujoco import rollout
 
@@ -407,6 +415,8 @@ class Simulator:
             return states.copy()
         models = [self.scene.model_gravity if g else self.scene.model for g in np.asarray(gravity, bool)]
         self.steps += batch * steps
+        if self._mjx is not None:
+            return self._mjx.run(gravity, states, controls)
         if self.backend == "rollout":
             from mujoco import rollout
 

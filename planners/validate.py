@@ -3,12 +3,17 @@
 Per grasp (palm pose, joint angles q of a sweep; every number from ``[validation]``):
 
 1. pre-grasp: the planned palm pose backed off ``pregrasp_distance`` along the approach axis, each
-   finger opened so that its fingertip moves ``open_distance`` back along its pad normal (first
-   order: the minimum-norm joint change, ``dq = -d g / |g|^2`` with ``g_k = n . dp_tip/dq_k``,
-   clipped into the joint limits). Rejected as ``pregrasp_penetration`` when there a hand geom is
-   more than ``pregrasp_penetration`` (1 cm) inside the object or two hand links (pairs that touch
-   by design excepted) overlap by more (MuJoCo's collision detection, no simulation);
-2. gravity off, the palm moves to the planned pose in ``approach_s``, then the finger servo targets
+   finger opened so that its fingertip moves ``open_distance`` back along its pad normal, plus what
+   backing the palm off pushes that pad toward the object (``pregrasp_distance * max(0, -n . a)``
+   for a pad normal n facing back toward the palm, approach axis a: the pads of wrap grasps).
+   Openings are repeated minimum-norm first-order steps (``dq = -r g / |g|^2`` with ``g_k = n .
+   dp_tip/dq_k`` on the remaining distance r), clipped into the joint limits. Rejected as
+   ``pregrasp_penetration`` when there a hand geom is more than ``pregrasp_penetration`` (1 cm)
+   inside the object or two hand links (pairs that touch by design excepted) overlap by more
+   (MuJoCo's collision detection, no simulation);
+2. gravity off, the palm moves to the planned pose in ``approach_s`` while the finger targets go
+   from the pre-grasp opening to "ready" (each tip ``open_distance`` back along its pad normal: all
+   pads the same distance from the surface, so they arrive together), then the finger servo targets
    move to the planned q plus the squeeze in ``close_s``, then ``settle_s`` still. The squeeze is
    the paper's (Sec. IV-D: 4 degrees more on the last joints; ``squeeze_deg`` on each finger's last
    joint, in its closing direction, the sign of ``g``) plus the field's (``squeeze_distance``: the
@@ -94,28 +99,74 @@ def _tip_gradients(hand, q) -> tuple[np.ndarray, np.ndarray]:
     return gradient, normals
 
 
-def pregrasp(hand, palm_pos, palm_rot, q, config: ValidationConfig):
+def _tip_positions(hand, q) -> np.ndarray:
+    """(n, 3) fingertip site positions (palm frame, m) at joint angles q (dof,)."""
+    model = hand.mj_model
+    data = mujoco.MjData(model)
+    data.qpos[np.asarray(hand.qpos_adr)] = q
+    mujoco.mj_kinematics(model, data)
+    return np.array([data.site_xpos[site] for site in hand.tip_site_ids])
+
+
+def _open_fingers(hand, q, distance, lower, upper, iterations: int = 6) -> np.ndarray:
+    """(dof,) joint angles that move fingertip i ``distance[i]`` m back along its pad normal AT q
+    (palm frame): repeated minimum-norm first-order steps ``dq = -r g / |g|^2`` on the remaining
+    distance r, measured along that fixed normal, clipped into the joint limits [lower, upper]."""
+    _, normals = _tip_gradients(hand, q)
+    start = _tip_positions(hand, q)
+    q_open = np.asarray(q, float).copy()
+    for _ in range(iterations):
+        gradient, _ = _tip_gradients(hand, q_open)
+        backed = np.einsum("ij,ij->i", start - _tip_positions(hand, q_open), normals)
+        for i, part in enumerate(hand.finger_slices):
+            g = gradient[part]
+            norm2 = float(g @ g)
+            if norm2 > 1e-8:  # the finger can move its tip along the pad normal at all
+                q_open[part] -= (distance[i] - backed[i]) * g / norm2
+        q_open = np.clip(q_open, lower, upper)
+    return q_open
+
+
+class PreGrasp(NamedTuple):
+    """Where one grasp's execution starts and what its finger servos aim at (module docstring,
+    steps 1-2). palm_pos (3,) m: the backed-off palm; q_open (dof,) rad: the fingers at pre-grasp;
+    q_ready (dof,): the fingers when the palm reaches the planned pose (each tip ``open_distance``
+    back along its pad normal); q_target (dof,): planned q plus the squeeze. World frame."""
+
+    palm_pos: np.ndarray
+    q_open: np.ndarray
+    q_ready: np.ndarray
+    q_target: np.ndarray
+
+
+def pregrasp(hand, palm_pos, palm_rot, q, config: ValidationConfig) -> PreGrasp:
     """Pre-grasp and closing targets of ONE grasp (module docstring, step 1-2).
 
-    palm_pos (3,) m, palm_rot (3, 3), q (dof,) rad. Returns (pre_palm_pos (3,) m, q_open (dof,),
-    q_target (dof,) = q + squeeze on each finger's last joint, clipped into the limits)."""
+    palm_pos (3,) m, palm_rot (3, 3), q (dof,) rad. Backing the palm off along the approach axis a
+    moves a pad whose normal n faces back toward the palm (n . a < 0) INTO the object by
+    ``pregrasp_distance * -(n . a)``; q_open opens each finger by that much more than
+    ``open_distance``, so that no pad starts inside or on the object (wrap grasps of the 4-finger
+    hands did otherwise). All targets clipped into the joint limits."""
     q = np.asarray(q, float)
     lower = hand.mj_model.jnt_range[np.asarray(hand.joint_ids), 0]
     upper = hand.mj_model.jnt_range[np.asarray(hand.joint_ids), 1]
-    gradient, _ = _tip_gradients(hand, q)
-    q_open, q_target = q.copy(), q.copy()
+    gradient, normals = _tip_gradients(hand, q)
+    approach_palm = np.asarray(hand.approach_axis, float)
+    backing = config.pregrasp_distance * np.maximum(0.0, -(normals @ approach_palm))
+    q_ready = _open_fingers(hand, q, np.full(hand.n_fingers, config.open_distance), lower, upper)
+    q_open = _open_fingers(hand, q, config.open_distance + backing, lower, upper)
+    q_target = q.copy()
     squeeze = np.radians(config.squeeze_deg)
     for part in hand.finger_slices:
         g = gradient[part]
         norm2 = float(g @ g)
-        if norm2 > 1e-8:  # the finger can move its tip along the pad normal at all
-            q_open[part] = q[part] - config.open_distance * g / norm2
+        if norm2 > 1e-8:
             q_target[part] = q[part] + config.squeeze_distance * g / norm2
         last = part.stop - 1
         q_target[last] += squeeze if gradient[last] >= 0 else -squeeze
-    approach = np.asarray(palm_rot, float) @ np.asarray(hand.approach_axis, float)
-    return (np.asarray(palm_pos, float) - config.pregrasp_distance * approach,
-            np.clip(q_open, lower, upper), np.clip(q_target, lower, upper))
+    approach = np.asarray(palm_rot, float) @ approach_palm
+    return PreGrasp(np.asarray(palm_pos, float) - config.pregrasp_distance * approach, q_open, q_ready,
+                    np.clip(q_target, lower, upper))
 
 
 # ---------------------------------------------------------------------------------- measurement
@@ -213,7 +264,8 @@ class Validation(NamedTuple):
     push_rotation_deg (G, 6) (directions PUSH_NAMES); tests not run are NOT_RUN / NaN.
     pregrasp_depth (G,) m (deepest hand geom in the object at pre-grasp), pregrasp_self_overlap (G,)
     m, close_displacement (G,) m (object motion in the world while closing, gravity off: the
-    paper's banana failure), q_open (G, dof), q_target (G, dof) rad; timing: a dict."""
+    paper's banana failure), q_open (G, dof), q_ready (G, dof), q_target (G, dof) rad (:class:`PreGrasp`);
+    timing: a dict."""
 
     outcome: np.ndarray
     lift: np.ndarray
@@ -226,6 +278,7 @@ class Validation(NamedTuple):
     pregrasp_self_overlap: np.ndarray
     close_displacement: np.ndarray
     q_open: np.ndarray
+    q_ready: np.ndarray
     q_target: np.ndarray
     timing: dict
 
@@ -271,7 +324,8 @@ def validate_grasps(scene: Scene, palm_pos, palm_rot, q, config: ValidationConfi
                                                     "pregrasp_self_overlap", "close_displacement")}
     out.update(outcome=np.full(count, NOT_RUN), lift=np.full(count, NOT_RUN), push=np.full((count, 6), NOT_RUN),
                push_displacement=np.full((count, 6), np.nan), push_rotation_deg=np.full((count, 6), np.nan),
-               q_open=np.zeros((count, hand.dof)), q_target=np.zeros((count, hand.dof)))
+               q_open=np.zeros((count, hand.dof)), q_ready=np.zeros((count, hand.dof)),
+               q_target=np.zeros((count, hand.dof)))
     started = time.perf_counter()
     data = mujoco.MjData(scene.model)
     with Simulator(scene, config.backend, config.threads) as sim:
@@ -280,7 +334,9 @@ def validate_grasps(scene: Scene, palm_pos, palm_rot, q, config: ValidationConfi
             pre_pos = np.zeros((len(batch), 3))
             states, keep = [], []
             for row, g in enumerate(batch):
-                pre_pos[row], out["q_open"][g], out["q_target"][g] = pregrasp(hand, palm_pos[g], palm_rot[g], q[g], config)
+                pre = pregrasp(hand, palm_pos[g], palm_rot[g], q[g], config)
+                pre_pos[row] = pre.palm_pos
+                out["q_open"][g], out["q_ready"][g], out["q_target"][g] = pre.q_open, pre.q_ready, pre.q_target
                 state = scene.initial_state(pre_pos[row], palm_rot[g], out["q_open"][g])
                 if record is not None:
                     record(int(g), "pregrasp", state)
@@ -315,7 +371,7 @@ def _validate_batch(sim, scene, config, grasps, pre_pos, palm_pos, palm_rot, out
     n_approach, n_close, n_settle, n_lift, n_hold, n_push = steps
     plan_pos, plan_rot = palm_pos[grasps], palm_rot[grasps]
     plan_quat = mat_to_quat(plan_rot)
-    q_open, q_target = out["q_open"][grasps], out["q_target"][grasps]
+    q_open, q_ready, q_target = out["q_open"][grasps], out["q_ready"][grasps], out["q_target"][grasps]
     reference_pos = np.einsum("bji,bj->bi", plan_rot, scene.object_com[None] - plan_pos)
     reference_rot = np.transpose(plan_rot, (0, 2, 1))
 
@@ -324,7 +380,9 @@ def _validate_batch(sim, scene, config, grasps, pre_pos, palm_pos, palm_rot, out
         move = _smoothstep((t + 1) / n_approach)[None, :, None]
         shut = _smoothstep((t + 1 - n_approach) / n_close)[None, :, None]
         palm = pre_pos[rows, None] + move * (plan_pos[rows] - pre_pos[rows])[:, None]
-        targets = q_open[rows, None] + shut * (q_target[rows] - q_open[rows])[:, None]
+        # the fingers go from pre-grasp to ready as the palm moves in, then close onto the target
+        targets = (q_open[rows, None] + move * (q_ready[rows] - q_open[rows])[:, None]
+                   + shut * (q_target[rows] - q_ready[rows])[:, None])
         quat = np.broadcast_to(plan_quat[rows, None], (len(rows), n, 4))
         return scene.controls(targets, palm, quat, np.zeros((len(rows), n, 3)))
 

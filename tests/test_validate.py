@@ -143,12 +143,33 @@ def test_scene_collides_hand_links_with_each_other_except_by_design(dora, box_sc
 
 def test_pregrasp_backs_off_opens_and_squeezes(dora):
     config = ValidationConfig()
-    pre, q_open, q_target = pregrasp(dora, np.zeros(3), np.eye(3), np.zeros(8), config)
+    pre, q_open, q_ready, q_target = pregrasp(dora, np.zeros(3), np.eye(3), np.zeros(8), config)
     np.testing.assert_allclose(pre, [-config.pregrasp_distance, 0, 0])  # approach axis +x
     flexion = [1, 2, 4, 5, 6, 7]  # the back (rotation) joints do not move the pads along their normals
-    assert np.all(q_open[flexion] < 0) and np.all(q_target[flexion] > 0)
+    assert np.all(q_open[flexion] < 0) and np.all(q_ready[flexion] < 0) and np.all(q_target[flexion] > 0)
     last = [2, 5, 7]
     assert np.all(q_target[last] >= np.radians(config.squeeze_deg))
+
+
+def test_pregrasp_opens_wrapping_pads_by_the_palm_back_off(dora):
+    """A curled finger's pad faces back toward the palm: backing the palm off would push it into the
+    object, so at pre-grasp it is opened that much more; when the palm arrives ("ready") every pad is
+    open_distance back along its pad normal (palm frame), to 1 mm."""
+    from planners.validate import _tip_gradients, _tip_positions
+
+    config = ValidationConfig()
+    q = np.array([0.0, 1.2, 1.0, 0.0, 1.2, 1.0, 1.2, 1.0])  # every finger curled
+    _, normals = _tip_gradients(dora, q)
+    facing_back = np.maximum(0.0, -(normals @ np.asarray(dora.approach_axis, float)))
+    assert np.any(facing_back > 0.2)
+    pre = pregrasp(dora, np.zeros(3), np.eye(3), q, config)
+    planned = _tip_positions(dora, q)
+
+    def backed(q_fingers):
+        return np.einsum("ij,ij->i", planned - _tip_positions(dora, q_fingers), normals)
+
+    np.testing.assert_allclose(backed(pre.q_ready), config.open_distance, atol=1e-3)
+    np.testing.assert_allclose(backed(pre.q_open), config.open_distance + config.pregrasp_distance * facing_back, atol=1e-3)
 
 
 def test_concave_object_is_decomposed_and_cached(tmp_path, monkeypatch):

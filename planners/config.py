@@ -220,7 +220,7 @@ class ValidationConfig:
     coacd_seed: int = 0  # CoACD seed
     zero_level_resolution: int = 48  # marching-cubes grid of the GPIS zero level that stands in for a point-cloud object's mesh
     pregrasp_distance: float = 0.03  # pre-grasp: the palm backed off this far along the approach axis (m)
-    open_distance: float = 0.015  # pre-grasp: each fingertip moved this far back along its pad normal (m, first order)
+    open_distance: float = 0.015  # pre-grasp: each fingertip moved this far back along its pad normal, plus what backing the palm off pushes it in (m; also the 'ready' opening the fingers close from)
     pregrasp_penetration: float = 0.01  # reject a grasp when, at pre-grasp, a hand geom is deeper in the object or two links overlap more (m)
     approach_s: float = 0.3  # the palm moves from pre-grasp to the planned pose (s)
     close_s: float = 0.4  # then the finger targets move from pre-grasp to planned + squeeze (s)

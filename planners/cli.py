@@ -337,7 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
                              "(test A / test B), share of feasible' (costs a validation per run)")
     tables.add_argument("--tests", default=None, help="with --validate: comma-separated lift (test A), push (test B); "
                                                       "default: [validation] tests")
-    tables.add_argument("--limit", type=int, default=None, help="with --validate: at most the first N feasible grasps per run")
+    tables.add_argument("--limit", type=int, default=None, help="with --validate: at most N feasible grasps per run, spread evenly over its poses")
     tables.add_argument("--out", required=True)
     _add_common(tables)
     tables.set_defaults(run=cmd_tables)
@@ -347,7 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
     validate.add_argument("--tests", default=None, help="comma-separated: lift (test A), push (test B); default: [validation] tests")
     validate.add_argument("--grasps", choices=("feasible", "converged", "feasible_or_converged", "all"), default=None,
                           help="which poses to validate (default: [validation] grasps = feasible_or_converged)")
-    validate.add_argument("--limit", type=int, default=None, help="validate at most the first N selected poses")
+    validate.add_argument("--limit", type=int, default=None, help="validate at most N of the selected poses, spread evenly over the pose order")
     validate.add_argument("--backend", choices=("rollout", "loop"), default=None, help="mujoco.rollout (threaded) or a Python loop")
     validate.add_argument("--threads", type=int, default=None, help="rollout threads (default: every core)")
     validate.add_argument("--hand", dest="hand_spec", default=None, help="hand spec TOML (for a sweep of a user hand)")

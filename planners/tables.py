@@ -213,7 +213,7 @@ def compute_tables(objects=PAPER_OBJECTS, configs: dict | None = None, *, progre
         sweep_key = {id(sweep): key for key, sweep in cache.items()}
         t1h = {row: {label: held_in_physics(checks[sweep_key[id(sweep)]]) for label, sweep in cells.items()}
                for row, cells in table1.items()}
-        limited = "" if validate_limit is None else f", the first {validate_limit} feasible grasps of each run"
+        limited = "" if validate_limit is None else f", at most {validate_limit} feasible grasps of each run, spread over its poses"
         md.append(_markdown_table(
             "Table I (ours, physics): held in physics (test A / test B), share of feasible", labels,
             [(row_name(r), t1h[r], None) for r in t1h], _held_cell).rstrip("\n")

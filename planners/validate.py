@@ -628,8 +628,11 @@ def sweep_grasps(sweep, *, zero_level_resolution: int = 48) -> SweepGrasps:
 
 
 def select_grasps(arrays: dict, which: str, limit: int | None = None) -> np.ndarray:
-    """Indices (into the sweep's poses) of the grasps to validate: ``which`` of GRASP_SELECTIONS, the
-    first ``limit`` of them (in pose order) when given."""
+    """Indices (into the sweep's poses, ascending) of the grasps to validate: ``which`` of
+    GRASP_SELECTIONS; with ``limit``, that many of them spread evenly over the pose order (every k-th,
+    first and last included), so that a limited validation samples the whole grid of approach
+    directions rather than its first rows (the grid is ordered by polar angle: the first poses all
+    come from one side of the object)."""
     if which not in GRASP_SELECTIONS:
         raise ValidationError(f"grasps {which!r} unknown; choices: {', '.join(GRASP_SELECTIONS)}")
     feasible, converged = np.asarray(arrays["feasible"], bool), np.asarray(arrays["converged"], bool)
@@ -639,7 +642,8 @@ def select_grasps(arrays: dict, which: str, limit: int | None = None) -> np.ndar
     if limit is not None:
         if limit < 0:
             raise ValidationError(f"--limit {limit}: must be >= 0")
-        indices = indices[:limit]
+        if limit < len(indices):
+            indices = indices[np.unique(np.round(np.linspace(0, len(indices) - 1, limit)).astype(int))] if limit else indices[:0]
     return indices
 
 

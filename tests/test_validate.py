@@ -196,6 +196,16 @@ def test_bad_grasp_arrays_are_named_errors(box_scene):
         select_grasps({"feasible": np.ones(2, bool), "converged": np.ones(2, bool)}, "best")
 
 
+def test_a_limit_spreads_the_validated_grasps_over_the_pose_order():
+    feasible = np.zeros(20, bool)
+    feasible[[1, 3, 4, 8, 9, 12, 15, 19]] = True
+    arrays = {"feasible": feasible, "converged": np.zeros(20, bool)}
+    np.testing.assert_array_equal(select_grasps(arrays, "feasible", 3), [1, 9, 19])  # first, middle, last
+    np.testing.assert_array_equal(select_grasps(arrays, "feasible", 8), np.flatnonzero(feasible))
+    np.testing.assert_array_equal(select_grasps(arrays, "feasible", 50), np.flatnonzero(feasible))
+    assert select_grasps(arrays, "feasible", 0).size == 0
+
+
 # ------------------------------------------------------------------------- the commands, end to end
 
 @pytest.fixture()

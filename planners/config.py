@@ -129,9 +129,11 @@ class EvaluationConfig:
     """How a finished plan is judged (not used by the planning step itself)."""
 
     penetration_tol: float = 0.003  # collision_free: deepest link penetration below this (m)
+    object_points: int = 1024  # collision_free also checks this many random object surface points (area-weighted; a cloud's own) against the non-tip link geoms (0: off; hands/geom_depth.py)
 
     def validate(self, section: str = "evaluation") -> None:
         require(self.penetration_tol >= 0, section, "penetration_tol must be >= 0")
+        require(self.object_points >= 0, section, f"object_points must be >= 0, got {self.object_points}")
 
 
 RETRY_MODES = ("auto", "all", "failed")  # [grid] retry (planners/attempts.py)

@@ -12,7 +12,10 @@ Levels (each a per-pose flag of the FINAL configuration; ``[evaluation]`` holds 
 - ``collision_free``: no hand point deeper than ``penetration_tol`` inside the object.
   ``penetration`` is the deepest signed distance of the link sample points (all links, the
   fingertips included): on the object's MESH when it came from one (exact, ``gpis_jax.mesh_distance``),
-  else on the GPIS (first order); ``penetration_source`` in ``results.json`` says which.
+  else on the GPIS (first order); ``penetration_source`` in ``results.json`` says which. Sweeps
+  also check from the object's side (``[evaluation] object_points``, default 1,024 surface points):
+  ``penetration`` is at least the deepest of them inside a non-tip link geom (exact box/capsule
+  distances, :mod:`hands.geom_depth`), which sees an object poking between a big geom's points.
 - ``self_collision_free``: no link-link overlap deeper than ``penetration_tol`` between the real
   link geoms (MuJoCo C, :func:`hands.collision.self_penetration_mujoco`), pairs that touch by design excepted.
 - ``force_closure``: Ferrari-Canny epsilon > 0 with the ``[quality]`` friction (paper: CoF 0.6), at
@@ -52,6 +55,7 @@ import numpy as np
 from gpis_jax import gpis as gp
 from gpis_jax.precision import full_precision
 from hands.collision import self_penetration_mujoco
+from hands.geom_depth import link_geoms, points_depth
 from hands.kinematics import fingertip_frames, link_points
 
 from .config import Config
@@ -134,13 +138,24 @@ def torque_scale(surface_points, centre) -> float:
 
 
 @full_precision
+def _object_depth_rows(hand, states, points):
+    geoms = link_geoms(hand)
+    return jax.vmap(lambda s: points_depth(hand, geoms, s.palm_pos, s.palm_rot, s.q, points))(states)
+
+
+_object_depth = jax.jit(_object_depth_rows)
+
+
 def summarize(problem: Problem, states: PlannerState, config: Config = Config(), *,
-              mesh_distance=None, planner_tolerances=None) -> GraspResult:
+              mesh_distance=None, planner_tolerances=None, object_points=None) -> GraspResult:
     """Judge final planner states (batched) at every level: a :class:`GraspResult` (host numpy).
 
     ``mesh_distance``: a :class:`gpis_jax.mesh_distance.MeshDistance` of the object's mesh, used for
     ``penetration`` when given (else the GPIS). ``planner_tolerances``: the :class:`PlannerConfig`
     whose ``position_tol``/``surface_tol`` define ``on_surface`` (default ``config.planner``).
+    ``object_points``: (M, 3) object surface points (world, m); when given, ``penetration`` is also
+    at least the deepest of them inside a non-tip link geom (:mod:`hands.geom_depth`: objects poking
+    between the link sample points of a big geom).
     """
     tolerances = planner_tolerances or config.planner
     count = int(np.shape(states.done)[0])
@@ -158,6 +173,10 @@ def summarize(problem: Problem, states: PlannerState, config: Config = Config(),
     else:
         penetration = gpis_depth
         contact_distance, judged_normals = tip_distance, tip_normals
+    if object_points is not None:
+        points_dtype = np.asarray(padded.palm_pos).dtype
+        object_depth = np.asarray(_object_depth(problem.hand, padded, jnp.asarray(object_points, points_dtype)))[:count]
+        penetration = np.maximum(penetration, object_depth)
     self_penetration, _ = self_penetration_mujoco(problem.hand, states.q)
     tol = config.evaluation.penetration_tol
     converged = (states.reason == CONVERGED) & within

@@ -25,6 +25,7 @@ from gpis_jax import gpis as gp
 from gpis_jax.errors import OptionError
 from gpis_jax.fidelity import fidelity_guard
 from gpis_jax.mesh_distance import MeshDistance
+from gpis_jax.objects import dense_samples
 from gpis_jax.pipeline import fit_object
 from hands.kinematics import load_hand
 
@@ -64,7 +65,9 @@ class Prepared(NamedTuple):
     """One (hand, object) ready to plan: the fitted GPIS and its reports, the object's source, the
     palm grid, the planner's start poses (``starts``: the grid's ``[grid] attempts`` starts per point,
     :func:`planners.grid.attempt_starts`), the planning problem, the mesh's exact signed distance
-    (None for point clouds) and when preparing started (``time.perf_counter``)."""
+    (None for point clouds), ``[evaluation] object_points`` area-weighted random points of the object's
+    surface (a random subset of a cloud's points; world frame, m; None when 0), checked against the hand's link geoms when judging, and
+    when preparing started (``time.perf_counter``)."""
 
     model: gp.GPIS
     fit_report: gp.FitReport
@@ -75,6 +78,7 @@ class Prepared(NamedTuple):
     starts: PalmGrid
     problem: object
     mesh_distance: MeshDistance | None
+    object_points: np.ndarray | None
     started: float
 
 
@@ -91,13 +95,17 @@ def prepare_sweep(hand, object_spec: str, config: Config = Config(), *, scale: f
     grid = palm_grid(hand, samples.points, np.asarray(model.centre), config.grid)
     problem = make_problem(hand, model, samples.points, dtype)
     starts = attempt_starts(hand, grid, config.grid.attempts)
-    return Prepared(model, fit_report, fidelity, samples, source, grid, starts, problem, mesh_distance, started)
+    count = config.evaluation.object_points
+    object_points = dense_samples(source, count, seed=config.gpis.sample_seed).points if count else None
+    return Prepared(model, fit_report, fidelity, samples, source, grid, starts, problem, mesh_distance, object_points,
+                    started)
 
 
 def judge(prepared: Prepared, states, config: Config) -> GraspResult:
     """The planner states of some of ``prepared``'s starts judged at every level
     (:func:`planners.result.summarize`; penetration on the mesh when there is one)."""
-    return summarize(prepared.problem, states, config, mesh_distance=prepared.mesh_distance)
+    return summarize(prepared.problem, states, config, mesh_distance=prepared.mesh_distance,
+                     object_points=prepared.object_points)
 
 
 def finish_sweep(prepared: Prepared, result: GraspResult, timing: dict, config: Config, *, method: str,

@@ -369,6 +369,27 @@ def test_contacts_are_judged_on_the_mesh_when_there_is_one(sphere_problem):
     np.testing.assert_array_equal(on_hull.contact_normals, on_gpis.contact_normals)
 
 
+def test_object_points_inside_a_link_geom_make_a_pose_collide(sphere_problem):
+    """A pose far from the sphere is collision-free; object points placed 2 cm inside the palm box
+    (between its link sample points) make it collide, with penetration 2 cm; points outside do not."""
+    problem, fitted = sphere_problem
+    config = Config()
+    hand = problem.hand
+    palm_pos = np.asarray(fitted.model.centre) - np.asarray(hand.approach_axis) * 0.3
+    states = jax.tree_util.tree_map(lambda x: x[None], _state_at(problem, palm_pos, np.eye(3)))
+    import mujoco
+
+    palm = mujoco.mj_name2id(hand.mj_model, mujoco.mjtObj.mjOBJ_GEOM, "palm")
+    front = hand.mj_model.geom_pos[palm][0] + hand.mj_model.geom_size[palm][0]
+    inside = palm_pos + np.array([[front - 0.02, 0.011, 0.013]])
+    clear = summarize(problem, states, config)
+    poked = summarize(problem, states, config, object_points=inside)
+    outside = summarize(problem, states, config, object_points=inside + [0.03, 0.0, 0.0])
+    assert clear.collision_free[0] and outside.collision_free[0]
+    assert not poked.collision_free[0] and not poked.feasible[0]
+    assert poked.penetration[0] == pytest.approx(0.02, abs=1e-6)
+
+
 def test_mesh_closest_points_and_normals_of_a_box():
     import trimesh
 

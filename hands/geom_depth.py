@@ -1,0 +1,87 @@
+"""How deep given points (the object's surface samples) lie inside the hand's link geoms.
+
+The link sample points (:func:`hands.kinematics.link_points`) check the hand against the object
+from the hand's side: a link point inside the object is a penetration. That misses an object
+feature narrower than the points' spacing poking into a big flat geom between its points: the
+built-in Dora palm box (111 x 147 x 162 mm) carries 64 points, about 4 cm apart, and a 400-pose
+sweep of the mustard bottle had grasps with the bottle 15-28 mm inside the palm box and no palm
+point inside the bottle. This module checks from the object's side: the exact signed distance of
+each object point to each link geom, in the geom's frame.
+
+Geoms: box, capsule, sphere and cylinder exactly; ellipsoid approximately (the radial scaling
+``(|p / r| - 1) min(r)``, exact on its axes and never deeper than the truth); mesh geoms are not
+checked here (their link points are their vertices). Frames: object points in the WORLD frame
+(m); the hand at palm pose (palm_pos (3,) m, palm_rot (3, 3), world) and joint angles q (dof,)
+rad; depths in metres, >= 0. Pure JAX, jittable and vmappable over poses.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from .kinematics import Hand, fingertip_mask, forward
+
+_CHECKED = (mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_SPHERE,
+            mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_ELLIPSOID)
+
+
+class LinkGeoms(NamedTuple):
+    """The link geoms checked: geom ids (G,), MuJoCo geom types (G,) and sizes (G, 3) (host numpy,
+    static)."""
+
+    geom: tuple[int, ...]
+    kind: tuple[int, ...]
+    size: np.ndarray
+
+
+def link_geoms(hand: Hand, *, tips: bool = False) -> LinkGeoms:
+    """The colliding geoms of the hand's links that this module can check (module docstring); without
+    ``tips`` those of the fingertip (distal) bodies are left out: their pads touch the object by
+    design and have their own test."""
+    model = hand.mj_model
+    geoms = [g for g in range(model.ngeom)
+             if model.geom_bodyid[g] != 0 and (model.geom_contype[g] or model.geom_conaffinity[g])
+             and int(model.geom_type[g]) in _CHECKED]
+    if not tips and geoms:
+        is_tip = fingertip_mask(model, hand.tip_body_ids, [int(model.geom_bodyid[g]) for g in geoms])
+        geoms = [g for g, tip in zip(geoms, is_tip) if not tip]
+    return LinkGeoms(tuple(geoms), tuple(int(model.geom_type[g]) for g in geoms),
+                     np.asarray(model.geom_size[geoms], float).reshape(-1, 3))
+
+
+def _signed_distance(kind: int, size, local):
+    """Signed distance (M,) of points ``local`` (M, 3) in a geom's frame to that geom (negative inside)."""
+    types = mujoco.mjtGeom
+    if kind == types.mjGEOM_BOX:
+        excess = jnp.abs(local) - size
+        return jnp.linalg.norm(jnp.maximum(excess, 0.0), axis=-1) + jnp.minimum(jnp.max(excess, axis=-1), 0.0)
+    if kind == types.mjGEOM_CAPSULE:
+        axis_point = jnp.clip(local[:, 2], -size[1], size[1])
+        return jnp.linalg.norm(local - axis_point[:, None] * jnp.array([0.0, 0.0, 1.0]), axis=-1) - size[0]
+    if kind == types.mjGEOM_SPHERE:
+        return jnp.linalg.norm(local, axis=-1) - size[0]
+    if kind == types.mjGEOM_CYLINDER:
+        excess = jnp.stack([jnp.linalg.norm(local[:, :2], axis=-1) - size[0], jnp.abs(local[:, 2]) - size[1]], -1)
+        return jnp.linalg.norm(jnp.maximum(excess, 0.0), axis=-1) + jnp.minimum(jnp.max(excess, axis=-1), 0.0)
+    return (jnp.linalg.norm(local / size, axis=-1) - 1.0) * float(np.min(size))  # ellipsoid
+
+
+def points_depth(hand: Hand, geoms: LinkGeoms, palm_pos, palm_rot, q, points):
+    """Deepest penetration (m, >= 0) of any of ``points`` (M, 3), world frame, inside any of
+    ``geoms`` with the hand at (palm_pos, palm_rot, q) (module docstring); 0 without geoms."""
+    if not geoms.geom:
+        return jnp.zeros((), jnp.asarray(points).dtype)
+    data = forward(hand, q)
+    index = np.asarray(geoms.geom)
+    palm_pos = jnp.asarray(palm_pos, data.geom_xpos.dtype)
+    points_palm = (jnp.asarray(points, palm_pos.dtype) - palm_pos) @ jnp.asarray(palm_rot, palm_pos.dtype)
+    deepest = jnp.zeros((), palm_pos.dtype)
+    for k, g in enumerate(index):
+        local = (points_palm - data.geom_xpos[g]) @ data.geom_xmat[g]  # geom frame: x_local = R^T (x - c)
+        distance = _signed_distance(geoms.kind[k], jnp.asarray(geoms.size[k], palm_pos.dtype), local)
+        deepest = jnp.maximum(deepest, -jnp.min(distance))
+    return deepest

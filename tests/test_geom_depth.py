@@ -1,0 +1,54 @@
+"""Object points inside the hand's link geoms (hands/geom_depth.py), and the judge that uses them."""
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from hands.geom_depth import _signed_distance, link_geoms, points_depth
+from hands.kinematics import link_points, load_hand
+
+G = mujoco.mjtGeom
+
+
+@pytest.mark.parametrize("kind, size, point, expected", [
+    (G.mjGEOM_BOX, (0.02, 0.03, 0.04), (0.0, 0.0, 0.0), -0.02),  # centre: the nearest face
+    (G.mjGEOM_BOX, (0.02, 0.03, 0.04), (0.05, 0.0, 0.0), 0.03),
+    (G.mjGEOM_BOX, (0.02, 0.03, 0.04), (0.05, 0.07, 0.0), 0.05),  # off a corner edge: 3-4-5
+    (G.mjGEOM_CAPSULE, (0.01, 0.03, 0.0), (0.0, 0.0, 0.05), 0.01),  # beyond the cap
+    (G.mjGEOM_CAPSULE, (0.01, 0.03, 0.0), (0.004, 0.0, 0.02), -0.006),
+    (G.mjGEOM_SPHERE, (0.02, 0.0, 0.0), (0.0, 0.03, 0.04), 0.03),
+    (G.mjGEOM_CYLINDER, (0.02, 0.03, 0.0), (0.0, 0.0, 0.0), -0.02),
+    (G.mjGEOM_CYLINDER, (0.02, 0.03, 0.0), (0.05, 0.0, 0.07), 0.05),
+])
+def test_signed_distances_of_the_geom_kinds(kind, size, point, expected):
+    value = _signed_distance(int(kind), jnp.asarray(size, jnp.float64), jnp.asarray([point], jnp.float64))
+    np.testing.assert_allclose(np.asarray(value), [expected], atol=1e-12)
+
+
+def test_a_point_between_the_palm_sample_points_is_seen():
+    """A point 2 cm inside the Dora palm box's front face, midway between its link sample points:
+    no link point is near it (the 64 points of the box are about 4 cm apart), yet its depth is 2 cm;
+    a point 1 cm in front of the face is not inside; the fingertip geoms are left out."""
+    hand = load_hand("dora")
+    model = hand.mj_model
+    geoms = link_geoms(hand)
+    palm = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "palm")
+    assert palm in geoms.geom
+    tip_bodies = {int(model.body_weldid[b]) for b in hand.tip_body_ids}
+    assert all(int(model.body_weldid[model.geom_bodyid[g]]) not in tip_bodies for g in geoms.geom)
+    half, centre = model.geom_size[palm], model.geom_pos[palm]  # palm frame = palm body frame (identity)
+    front = centre[0] + half[0]
+    q = np.asarray(hand.q_star, float)
+    inside = np.array([[front - 0.02, 0.011, 0.013]])
+    outside = np.array([[front + 0.01, 0.011, 0.013]])
+    nearest = np.linalg.norm(np.asarray(link_points(hand, np.zeros(3), np.eye(3), q)) - inside, axis=1).min()
+    assert nearest > 0.015  # the hand-side check (link points inside the object) cannot see this point
+    depth_in = float(points_depth(hand, geoms, np.zeros(3), np.eye(3), q, inside))
+    depth_out = float(points_depth(hand, geoms, np.zeros(3), np.eye(3), q, outside))
+    assert depth_in == pytest.approx(0.02, abs=1e-5) and depth_out == 0.0
+    # the same palm moved and turned in the world: the same depth
+    rot = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    pos = np.array([0.1, -0.2, 0.3])
+    moved = pos + inside @ rot.T
+    assert float(points_depth(hand, geoms, pos, rot, q, moved)) == pytest.approx(0.02, abs=1e-5)

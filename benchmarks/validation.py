@@ -50,7 +50,7 @@ def main(argv=None):
     parser.add_argument("--backends", default="rollout,loop", help="comma-separated: rollout, loop, mjx (timing)")
     parser.add_argument("--batch", type=int, default=None, help="grasps simulated together (default: the config's)")
     parser.add_argument("--squeeze", default="field,paper", help="comma-separated squeezes: field (default config), paper")
-    parser.add_argument("--limit", type=int, default=None, help="validate at most this many grasps per sweep")
+    parser.add_argument("--limit", type=int, default=None, help="validate at most this many grasps per sweep, spread evenly over its poses")
     parser.add_argument("--out", required=True)
     args = parser.parse_args(argv)
     backends, squeezes = parse_list(args.backends), parse_list(args.squeeze)

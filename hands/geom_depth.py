@@ -67,7 +67,7 @@ def _signed_distance(kind: int, size, local):
     if kind == types.mjGEOM_CYLINDER:
         excess = jnp.stack([jnp.linalg.norm(local[:, :2], axis=-1) - size[0], jnp.abs(local[:, 2]) - size[1]], -1)
         return jnp.linalg.norm(jnp.maximum(excess, 0.0), axis=-1) + jnp.minimum(jnp.max(excess, axis=-1), 0.0)
-    return (jnp.linalg.norm(local / size, axis=-1) - 1.0) * float(np.min(size))  # ellipsoid
+    return (jnp.linalg.norm(local / size, axis=-1) - 1.0) * jnp.min(size)  # ellipsoid
 
 
 def points_depth(hand: Hand, geoms: LinkGeoms, palm_pos, palm_rot, q, points):

@@ -348,7 +348,8 @@ def build_parser() -> argparse.ArgumentParser:
     validate.add_argument("--grasps", choices=("feasible", "converged", "feasible_or_converged", "all"), default=None,
                           help="which poses to validate (default: [validation] grasps = feasible_or_converged)")
     validate.add_argument("--limit", type=int, default=None, help="validate at most N of the selected poses, spread evenly over the pose order")
-    validate.add_argument("--backend", choices=("rollout", "loop"), default=None, help="mujoco.rollout (threaded) or a Python loop")
+    validate.add_argument("--backend", choices=("rollout", "loop", "mjx"), default=None,
+                          help="mujoco.rollout (threaded), a Python loop, or MuJoCo MJX on the JAX device")
     validate.add_argument("--threads", type=int, default=None, help="rollout threads (default: every core)")
     validate.add_argument("--hand", dest="hand_spec", default=None, help="hand spec TOML (for a sweep of a user hand)")
     validate.add_argument("--scale", type=float, default=None, help="the sweep's --scale, if it had one")

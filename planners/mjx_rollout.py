@@ -28,6 +28,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from gpis_jax.errors import OptionError
+
 MIN_BUCKET = 8
 
 
@@ -48,6 +50,11 @@ class MjxRollouts:
         import jax
         from mujoco import mjx
 
+        unsupported = [name for name in ("mjSTATE_HISTORY", "mjSTATE_PLUGIN", "mjSTATE_PLASTIC")
+                       if state_offsets.get(int(getattr(mujoco.mjtState, name)), (0, 0))[1]]
+        if unsupported:
+            raise OptionError(f"backend 'mjx': the scene has state this back end does not carry ({', '.join(unsupported)}); "
+                              "use backend = 'rollout'")
         self._jax, self._mjx = jax, mjx
         self._models = (mjx.put_model(model), mjx.put_model(model_gravity))
         self._nstate = sum(size for _, size in state_offsets.values())
@@ -102,6 +109,7 @@ class MjxRollouts:
             size = _bucket(rows.size, sizes)
             sizes.add(size)
             padded = np.concatenate([rows, np.full(size - rows.size, rows[0])])
-            out = self._run(self._models[int(flag)], np.asarray(states)[padded], np.asarray(controls)[padded])
+            with self._jax.default_matmul_precision("highest"):  # no TF32 on GPUs: MuJoCo C computes in float64
+                out = self._run(self._models[int(flag)], np.asarray(states)[padded], np.asarray(controls)[padded])
             final[rows] = np.asarray(out, float)[:rows.size]
         return final

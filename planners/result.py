@@ -137,7 +137,6 @@ def torque_scale(surface_points, centre) -> float:
     return float(np.max(np.linalg.norm(np.asarray(surface_points) - np.asarray(centre), axis=1)))
 
 
-@full_precision
 def _object_depth_rows(hand, states, points):
     geoms = link_geoms(hand)
     return jax.vmap(lambda s: points_depth(hand, geoms, s.palm_pos, s.palm_rot, s.q, points))(states)
@@ -146,6 +145,7 @@ def _object_depth_rows(hand, states, points):
 _object_depth = jax.jit(_object_depth_rows)
 
 
+@full_precision
 def summarize(problem: Problem, states: PlannerState, config: Config = Config(), *,
               mesh_distance=None, planner_tolerances=None, object_points=None) -> GraspResult:
     """Judge final planner states (batched) at every level: a :class:`GraspResult` (host numpy).

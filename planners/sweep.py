@@ -97,6 +97,8 @@ def prepare_sweep(hand, object_spec: str, config: Config = Config(), *, scale: f
     starts = attempt_starts(hand, grid, config.grid.attempts)
     count = config.evaluation.object_points
     object_points = dense_samples(source, count, seed=config.gpis.sample_seed).points if count else None
+    if object_points is not None and len(object_points) < count:  # a small cloud: pad, so every object compiles alike
+        object_points = np.concatenate([object_points, np.repeat(object_points[:1], count - len(object_points), axis=0)])
     return Prepared(model, fit_report, fidelity, samples, source, grid, starts, problem, mesh_distance, object_points,
                     started)
 

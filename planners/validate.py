@@ -79,9 +79,10 @@ PHASES = ("pregrasp", "approach", "close", "settle", "lift", "hold") + tuple(f"p
 
 # ------------------------------------------------------------------------------ pre-grasp (host)
 
-def _tip_gradients(hand, q) -> tuple[np.ndarray, np.ndarray]:
+def _tip_gradients(hand, q, normals=None) -> tuple[np.ndarray, np.ndarray]:
     """(dof,) g_k = n_i . d p_tip_i / d q_k for the finger i owning joint k (palm frame; MuJoCo C),
-    and (n, 3) the pad normals n_i (palm frame)."""
+    and (n, 3) the pad normals n_i at q (palm frame); ``normals`` (n, 3): project on these instead."""
+    fixed = None if normals is None else np.asarray(normals, float)
     model = hand.mj_model
     data = mujoco.MjData(model)
     data.qpos[np.asarray(hand.qpos_adr)] = q
@@ -95,7 +96,8 @@ def _tip_gradients(hand, q) -> tuple[np.ndarray, np.ndarray]:
         site = hand.tip_site_ids[i]
         mujoco.mj_jacSite(model, data, jacobian, None, site)
         normals[i] = data.site_xmat[site].reshape(3, 3) @ axes[i]
-        gradient[part] = normals[i] @ jacobian[:, dofs[part]]
+        direction = normals[i] if fixed is None else fixed[i]
+        gradient[part] = direction @ jacobian[:, dofs[part]]
     return gradient, normals
 
 
@@ -116,7 +118,7 @@ def _open_fingers(hand, q, distance, lower, upper, iterations: int = 6) -> np.nd
     start = _tip_positions(hand, q)
     q_open = np.asarray(q, float).copy()
     for _ in range(iterations):
-        gradient, _ = _tip_gradients(hand, q_open)
+        gradient, _ = _tip_gradients(hand, q_open, normals)  # the motion along the FIXED normals at q
         backed = np.einsum("ij,ij->i", start - _tip_positions(hand, q_open), normals)
         for i, part in enumerate(hand.finger_slices):
             g = gradient[part]
@@ -131,7 +133,8 @@ class PreGrasp(NamedTuple):
     """Where one grasp's execution starts and what its finger servos aim at (module docstring,
     steps 1-2). palm_pos (3,) m: the backed-off palm; q_open (dof,) rad: the fingers at pre-grasp;
     q_ready (dof,): the fingers when the palm reaches the planned pose (each tip ``open_distance``
-    back along its pad normal); q_target (dof,): planned q plus the squeeze. World frame."""
+    back along its pad normal); q_target (dof,): planned q plus the squeeze. palm_pos in the world
+    frame, joint angles in radians (hand-q order)."""
 
     palm_pos: np.ndarray
     q_open: np.ndarray

@@ -1,5 +1,6 @@
 """Object points inside the hand's link geoms (hands/geom_depth.py), and the judge that uses them."""
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -20,9 +21,11 @@ G = mujoco.mjtGeom
     (G.mjGEOM_SPHERE, (0.02, 0.0, 0.0), (0.0, 0.03, 0.04), 0.03),
     (G.mjGEOM_CYLINDER, (0.02, 0.03, 0.0), (0.0, 0.0, 0.0), -0.02),
     (G.mjGEOM_CYLINDER, (0.02, 0.03, 0.0), (0.05, 0.0, 0.07), 0.05),
+    (G.mjGEOM_ELLIPSOID, (0.02, 0.03, 0.04), (0.0, 0.0, 0.08), 0.02),  # radial scaling x the smallest radius
+    (G.mjGEOM_ELLIPSOID, (0.02, 0.03, 0.04), (0.0, 0.0, 0.0), -0.02),
 ])
 def test_signed_distances_of_the_geom_kinds(kind, size, point, expected):
-    value = _signed_distance(int(kind), jnp.asarray(size, jnp.float64), jnp.asarray([point], jnp.float64))
+    value = jax.jit(lambda p: _signed_distance(int(kind), jnp.asarray(size, jnp.float64), p))(jnp.asarray([point], jnp.float64))
     np.testing.assert_allclose(np.asarray(value), [expected], atol=1e-12)
 
 

@@ -235,7 +235,7 @@ def _geom_spheres(model: mujoco.MjModel, geom: int, constraints=()):
     )
 
 
-def _colliding_link_geoms(model: mujoco.MjModel) -> list[int]:
+def colliding_link_geoms(model: mujoco.MjModel) -> list[int]:
     """Geoms on bodies other than the world with contype or conaffinity non-zero."""
     return [g for g in range(model.ngeom)
             if int(model.geom_bodyid[g]) != 0 and (model.geom_contype[g] != 0 or model.geom_conaffinity[g] != 0)]
@@ -378,7 +378,7 @@ def _sphere_gaps(model, qpos_adr, postures, offset, radius, body, candidates) ->
 def _build(hand: Hand):
     """(spheres, exclusions {rule: sorted body pairs}, box covers {geom: cells, bulges, refined})."""
     model = hand.mj_model
-    geoms = _colliding_link_geoms(model)
+    geoms = colliding_link_geoms(model)
     if not geoms:
         raise HandSpecError("the hand MJCF has no colliding geoms on its links (contype/conaffinity all 0)")
     mjcf_excluded = _mjcf_excluded(model)
@@ -487,7 +487,7 @@ def describe_self_collision(hand: Hand) -> dict:
     for b in spheres.body:
         per_body[body_name(b)] = per_body.get(body_name(b), 0) + 1
     touching = set(excluded["touching_at_rest"])
-    gaps = _rest_gaps(hand, _colliding_link_geoms(model), touching)
+    gaps = _rest_gaps(hand, colliding_link_geoms(model), touching)
     real = []
     for a, b in excluded["touching_at_rest"]:
         per_posture = [min((d for (g, h), (d, _, _) in found.items()
@@ -551,7 +551,7 @@ def _self_contact_model(model: mujoco.MjModel) -> mujoco.MjModel:
     """A copy of ``model`` in which every colliding link geom collides with every other one."""
     copied = copy.deepcopy(model)
     links = np.zeros(copied.ngeom, bool)
-    links[_colliding_link_geoms(model)] = True
+    links[colliding_link_geoms(model)] = True
     copied.geom_contype[:] = np.where(links, 1, 0)
     copied.geom_conaffinity[:] = np.where(links, 1, 0)
     bodies = np.zeros(copied.nbody, bool)

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from .collision import colliding_link_geoms
 from .kinematics import Hand, fingertip_mask, forward
 
 _CHECKED = (mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_SPHERE,
@@ -43,9 +44,7 @@ def link_geoms(hand: Hand, *, tips: bool = False) -> LinkGeoms:
     ``tips`` those of the fingertip (distal) bodies are left out: their pads touch the object by
     design and have their own test."""
     model = hand.mj_model
-    geoms = [g for g in range(model.ngeom)
-             if model.geom_bodyid[g] != 0 and (model.geom_contype[g] or model.geom_conaffinity[g])
-             and int(model.geom_type[g]) in _CHECKED]
+    geoms = [g for g in colliding_link_geoms(model) if int(model.geom_type[g]) in _CHECKED]
     if not tips and geoms:
         is_tip = fingertip_mask(model, hand.tip_body_ids, [int(model.geom_bodyid[g]) for g in geoms])
         geoms = [g for g, tip in zip(geoms, is_tip) if not tip]

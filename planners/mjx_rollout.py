@@ -58,12 +58,10 @@ class MjxRollouts:
         self._jax, self._mjx = jax, mjx
         self._models = (mjx.put_model(model), mjx.put_model(model_gravity))
         self._nstate = sum(size for _, size in state_offsets.values())
-        self._state = {bit: state_offsets[int(bit)] for bit in map(int, state_offsets)}
-        self._control = {bit: control_offsets[int(bit)] for bit in map(int, control_offsets)}
+        self._state, self._control = dict(state_offsets), dict(control_offsets)
         self._sizes = {"nbody": model.nbody, "nmocap": model.nmocap}
         self._run = jax.jit(jax.vmap(self._rollout, in_axes=(None, 0, 0)))
         self._compiled: dict[tuple, set] = {}  # (gravity, T) -> padded batch sizes run so far
-        self.device = str(jax.devices()[0])
 
     def _rollout(self, mx, state, controls):
         """One rollout: state (nstate,), controls (T, ncontrol) -> final state (nstate,)."""

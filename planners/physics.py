@@ -413,10 +413,10 @@ class Simulator:
         batch, steps = controls.shape[:2]
         if batch == 0:
             return states.copy()
-        models = [self.scene.model_gravity if g else self.scene.model for g in np.asarray(gravity, bool)]
         self.steps += batch * steps
         if self._mjx is not None:
             return self._mjx.run(gravity, states, controls)
+        models = [self.scene.model_gravity if g else self.scene.model for g in np.asarray(gravity, bool)]
         if self.backend == "rollout":
             from mujoco import rollout
 

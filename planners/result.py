@@ -75,7 +75,8 @@ class GraspResult(NamedTuple):
     (each fingertip's signed distance to the surface that judges contact: the mesh when the object
     came from one, else the GPIS, first order), attractors (B,n,3) m,
     contact_variance (B,n) (Eq. 6 at the attractors, clamped), variance_negative (B,n), penetration
-    (B,) m (deepest link point inside the object, 0 when outside), self_penetration (B,) m (deepest
+    (B,) m (deepest link point inside the object, or object point inside a non-tip link geom when
+    ``object_points`` are given; 0 when apart), self_penetration (B,) m (deepest
     link-link overlap), within_limits (B,), quality (B,) Ferrari-Canny epsilon (0 unless on_surface);
     attempt (B,) int: the attempt kept (module docstring; 0 with one attempt), attempt_feasible (B, A)
     bool: the feasible flag of each of the A attempts, attempt_planned (B, A) bool: which of them ran."""

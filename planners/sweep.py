@@ -65,9 +65,10 @@ class Prepared(NamedTuple):
     """One (hand, object) ready to plan: the fitted GPIS and its reports, the object's source, the
     palm grid, the planner's start poses (``starts``: the grid's ``[grid] attempts`` starts per point,
     :func:`planners.grid.attempt_starts`), the planning problem, the mesh's exact signed distance
-    (None for point clouds), ``[evaluation] object_points`` area-weighted random points of the object's
-    surface (a random subset of a cloud's points; world frame, m; None when 0), checked against the hand's link geoms when judging, and
-    when preparing started (``time.perf_counter``)."""
+    (None for point clouds), ``[evaluation] object_points`` area-weighted random points of the
+    object's surface (a random subset of a cloud's points, padded; world frame, m; None when 0),
+    checked against the hand's link geoms when judging, and when preparing started
+    (``time.perf_counter``)."""
 
     model: gp.GPIS
     fit_report: gp.FitReport

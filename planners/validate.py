@@ -79,9 +79,10 @@ PHASES = ("pregrasp", "approach", "close", "settle", "lift", "hold") + tuple(f"p
 
 # ------------------------------------------------------------------------------ pre-grasp (host)
 
-def _tip_gradients(hand, q, normals=None) -> tuple[np.ndarray, np.ndarray]:
-    """(dof,) g_k = n_i . d p_tip_i / d q_k for the finger i owning joint k (palm frame; MuJoCo C),
-    and (n, 3) the pad normals n_i at q (palm frame); ``normals`` (n, 3): project on these instead."""
+def _tip_kinematics(hand, q, normals=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One MuJoCo C kinematics pass at q (dof,), palm frame: (dof,) g_k = n_i . d p_tip_i / d q_k for
+    the finger i owning joint k, (n, 3) the pad normals n_i at q and (n, 3) the fingertip site
+    positions (m). ``normals`` (n, 3): project the Jacobians on these instead of the pads' own."""
     fixed = None if normals is None else np.asarray(normals, float)
     model = hand.mj_model
     data = mujoco.MjData(model)
@@ -90,36 +91,27 @@ def _tip_gradients(hand, q, normals=None) -> tuple[np.ndarray, np.ndarray]:
     mujoco.mj_comPos(model, data)
     dofs = np.asarray([model.jnt_dofadr[j] for j in hand.joint_ids])
     axes = np.asarray(hand.tip_normal_axes, float)
-    gradient, normals = np.zeros(hand.dof), np.zeros((hand.n_fingers, 3))
+    gradient, pad_normals = np.zeros(hand.dof), np.zeros((hand.n_fingers, 3))
     jacobian = np.zeros((3, model.nv))
     for i, part in enumerate(hand.finger_slices):
         site = hand.tip_site_ids[i]
         mujoco.mj_jacSite(model, data, jacobian, None, site)
-        normals[i] = data.site_xmat[site].reshape(3, 3) @ axes[i]
-        direction = normals[i] if fixed is None else fixed[i]
+        pad_normals[i] = data.site_xmat[site].reshape(3, 3) @ axes[i]
+        direction = pad_normals[i] if fixed is None else fixed[i]
         gradient[part] = direction @ jacobian[:, dofs[part]]
-    return gradient, normals
+    positions = np.array([data.site_xpos[site] for site in hand.tip_site_ids])
+    return gradient, pad_normals, positions
 
 
-def _tip_positions(hand, q) -> np.ndarray:
-    """(n, 3) fingertip site positions (palm frame, m) at joint angles q (dof,)."""
-    model = hand.mj_model
-    data = mujoco.MjData(model)
-    data.qpos[np.asarray(hand.qpos_adr)] = q
-    mujoco.mj_kinematics(model, data)
-    return np.array([data.site_xpos[site] for site in hand.tip_site_ids])
-
-
-def _open_fingers(hand, q, distance, lower, upper, iterations: int = 6) -> np.ndarray:
-    """(dof,) joint angles that move fingertip i ``distance[i]`` m back along its pad normal AT q
-    (palm frame): repeated minimum-norm first-order steps ``dq = -r g / |g|^2`` on the remaining
-    distance r, measured along that fixed normal, clipped into the joint limits [lower, upper]."""
-    _, normals = _tip_gradients(hand, q)
-    start = _tip_positions(hand, q)
+def _open_fingers(hand, q, normals, start, distance, lower, upper, iterations: int = 6) -> np.ndarray:
+    """(dof,) joint angles that move fingertip i ``distance[i]`` m back along ``normals[i]``, its pad
+    normal AT q, from ``start[i]`` (its position at q; palm frame): repeated minimum-norm first-order
+    steps ``dq = -r g / |g|^2`` on the remaining distance r, measured along that fixed normal, clipped
+    into the joint limits [lower, upper]."""
     q_open = np.asarray(q, float).copy()
     for _ in range(iterations):
-        gradient, _ = _tip_gradients(hand, q_open, normals)  # the motion along the FIXED normals at q
-        backed = np.einsum("ij,ij->i", start - _tip_positions(hand, q_open), normals)
+        gradient, _, positions = _tip_kinematics(hand, q_open, normals)  # the motion along the FIXED normals at q
+        backed = np.einsum("ij,ij->i", start - positions, normals)
         for i, part in enumerate(hand.finger_slices):
             g = gradient[part]
             norm2 = float(g @ g)
@@ -153,11 +145,11 @@ def pregrasp(hand, palm_pos, palm_rot, q, config: ValidationConfig) -> PreGrasp:
     q = np.asarray(q, float)
     lower = hand.mj_model.jnt_range[np.asarray(hand.joint_ids), 0]
     upper = hand.mj_model.jnt_range[np.asarray(hand.joint_ids), 1]
-    gradient, normals = _tip_gradients(hand, q)
+    gradient, normals, tips = _tip_kinematics(hand, q)
     approach_palm = np.asarray(hand.approach_axis, float)
     backing = config.pregrasp_distance * np.maximum(0.0, -(normals @ approach_palm))
-    q_ready = _open_fingers(hand, q, np.full(hand.n_fingers, config.open_distance), lower, upper)
-    q_open = _open_fingers(hand, q, config.open_distance + backing, lower, upper)
+    q_ready = _open_fingers(hand, q, normals, tips, np.full(hand.n_fingers, config.open_distance), lower, upper)
+    q_open = _open_fingers(hand, q, normals, tips, config.open_distance + backing, lower, upper)
     q_target = q.copy()
     squeeze = np.radians(config.squeeze_deg)
     for part in hand.finger_slices:

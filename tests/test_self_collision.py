@@ -111,8 +111,8 @@ def test_spheres_cover_every_link_geom(hands, name):
     rng = np.random.default_rng(3)
     body, geom_of = np.asarray(spheres.body), np.asarray(spheres.geom)
     covers = {g["name"]: g for g in describe_self_collision(hand)["geoms"]}
-    assert sorted(set(spheres.geom)) == collision._colliding_link_geoms(model)
-    for geom in collision._colliding_link_geoms(model):
+    assert sorted(set(spheres.geom)) == collision.colliding_link_geoms(model)
+    for geom in collision.colliding_link_geoms(model):
         rot = collision._quat_to_mat(model.geom_quat[geom])
         local = _inside_geom(model, geom, rng, 3000)
         points = model.geom_pos[geom] + local @ rot.T  # body frame

@@ -155,18 +155,17 @@ def test_pregrasp_opens_wrapping_pads_by_the_palm_back_off(dora):
     """A curled finger's pad faces back toward the palm: backing the palm off would push it into the
     object, so at pre-grasp it is opened that much more; when the palm arrives ("ready") every pad is
     open_distance back along its pad normal (palm frame), to 1 mm."""
-    from planners.validate import _tip_gradients, _tip_positions
+    from planners.validate import _tip_kinematics
 
     config = ValidationConfig()
     q = np.array([0.0, 1.2, 1.0, 0.0, 1.2, 1.0, 1.2, 1.0])  # every finger curled
-    _, normals = _tip_gradients(dora, q)
+    _, normals, planned = _tip_kinematics(dora, q)
     facing_back = np.maximum(0.0, -(normals @ np.asarray(dora.approach_axis, float)))
     assert np.any(facing_back > 0.2)
     pre = pregrasp(dora, np.zeros(3), np.eye(3), q, config)
-    planned = _tip_positions(dora, q)
 
     def backed(q_fingers):
-        return np.einsum("ij,ij->i", planned - _tip_positions(dora, q_fingers), normals)
+        return np.einsum("ij,ij->i", planned - _tip_kinematics(dora, q_fingers)[2], normals)
 
     np.testing.assert_allclose(backed(pre.q_ready), config.open_distance, atol=1e-3)
     np.testing.assert_allclose(backed(pre.q_open), config.open_distance + config.pregrasp_distance * facing_back, atol=1e-3)

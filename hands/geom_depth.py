@@ -13,15 +13,22 @@ Geoms: box, capsule, sphere and cylinder exactly; ellipsoid approximately (the r
 checked here (their link points are their vertices). Frames: object points in the WORLD frame
 (m); the hand at palm pose (palm_pos (3,) m, palm_rot (3, 3), world) and joint angles q (dof,)
 rad; depths in metres, >= 0. Pure JAX, jittable and vmappable over poses.
+
+:func:`geom_clearance` gives, per geom, the nearest of the points and the geom's outward distance
+gradient there (the direction that point leaves the geom fastest): the planner's link-object
+clearance task pushes the link away from it (``planners.clearance``), :func:`points_depth` judges.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+
+from gpis_jax.safe_math import safe_norm
 
 from .collision import colliding_link_geoms
 from .kinematics import Hand, fingertip_mask, forward
@@ -52,21 +59,53 @@ def link_geoms(hand: Hand, *, tips: bool = False) -> LinkGeoms:
                      np.asarray(model.geom_size[geoms], float).reshape(-1, 3))
 
 
-def _signed_distance(kind: int, size, local):
-    """Signed distance (M,) of points ``local`` (M, 3) in a geom's frame to that geom (negative inside)."""
+def geom_signed_distance(kind: int, size, local):
+    """Signed distance (M,) of points ``local`` (M, 3) in a geom's frame to a geom of MuJoCo type
+    ``kind`` and ``size`` (3,) (negative inside); finite derivatives everywhere (``safe_norm``)."""
     types = mujoco.mjtGeom
     if kind == types.mjGEOM_BOX:
         excess = jnp.abs(local) - size
-        return jnp.linalg.norm(jnp.maximum(excess, 0.0), axis=-1) + jnp.minimum(jnp.max(excess, axis=-1), 0.0)
+        return safe_norm(jnp.maximum(excess, 0.0)) + jnp.minimum(jnp.max(excess, axis=-1), 0.0)
     if kind == types.mjGEOM_CAPSULE:
         axis_point = jnp.clip(local[:, 2], -size[1], size[1])
-        return jnp.linalg.norm(local - axis_point[:, None] * jnp.array([0.0, 0.0, 1.0]), axis=-1) - size[0]
+        return safe_norm(local - axis_point[:, None] * jnp.array([0.0, 0.0, 1.0], local.dtype)) - size[0]
     if kind == types.mjGEOM_SPHERE:
-        return jnp.linalg.norm(local, axis=-1) - size[0]
+        return safe_norm(local) - size[0]
     if kind == types.mjGEOM_CYLINDER:
-        excess = jnp.stack([jnp.linalg.norm(local[:, :2], axis=-1) - size[0], jnp.abs(local[:, 2]) - size[1]], -1)
-        return jnp.linalg.norm(jnp.maximum(excess, 0.0), axis=-1) + jnp.minimum(jnp.max(excess, axis=-1), 0.0)
-    return (jnp.linalg.norm(local / size, axis=-1) - 1.0) * jnp.min(size)  # ellipsoid
+        excess = jnp.stack([safe_norm(local[:, :2]) - size[0], jnp.abs(local[:, 2]) - size[1]], -1)
+        return safe_norm(jnp.maximum(excess, 0.0)) + jnp.minimum(jnp.max(excess, axis=-1), 0.0)
+    return (safe_norm(local / size) - 1.0) * jnp.min(size)  # ellipsoid
+
+
+class GeomClearance(NamedTuple):
+    """Per checked geom (G,): ``distance`` the smallest signed distance of the points to it (m;
+    negative: inside), ``point`` the index of that point, ``direction_palm`` (G, 3) the unit outward
+    gradient of the geom's signed distance at it, in the PALM frame (moving the geom by ``-s
+    direction_palm`` raises that point's distance by ``s``)."""
+
+    distance: jax.Array
+    point: jax.Array
+    direction_palm: jax.Array
+
+
+def geom_clearance(geoms: LinkGeoms, data, points_palm) -> GeomClearance:
+    """:class:`GeomClearance` of ``points_palm`` (M, 3), PALM frame (m), against ``geoms`` placed by
+    the MJX kinematics ``data`` of the hand (:func:`hands.kinematics.forward`, palm frame)."""
+    distances, picks, directions = [], [], []
+    for k, g in enumerate(geoms.geom):
+        size = jnp.asarray(geoms.size[k], points_palm.dtype)
+        rot = data.geom_xmat[g]
+        local = (points_palm - data.geom_xpos[g]) @ rot  # geom frame: x_local = R^T (x - c)
+        distance = geom_signed_distance(geoms.kind[k], size, local)
+        pick = jnp.argmin(distance)
+        gradient = jax.grad(lambda x, kind=geoms.kind[k], size=size: geom_signed_distance(kind, size, x[None])[0])(local[pick])
+        distances.append(distance[pick])
+        picks.append(pick)
+        directions.append(rot @ gradient)
+    if not distances:
+        dtype = points_palm.dtype
+        return GeomClearance(jnp.zeros((0,), dtype), jnp.zeros((0,), jnp.int32), jnp.zeros((0, 3), dtype))
+    return GeomClearance(jnp.stack(distances), jnp.stack(picks), jnp.stack(directions))
 
 
 def points_depth(hand: Hand, geoms: LinkGeoms, palm_pos, palm_rot, q, points):
@@ -75,12 +114,6 @@ def points_depth(hand: Hand, geoms: LinkGeoms, palm_pos, palm_rot, q, points):
     if not geoms.geom:
         return jnp.zeros((), jnp.asarray(points).dtype)
     data = forward(hand, q)
-    index = np.asarray(geoms.geom)
     palm_pos = jnp.asarray(palm_pos, data.geom_xpos.dtype)
     points_palm = (jnp.asarray(points, palm_pos.dtype) - palm_pos) @ jnp.asarray(palm_rot, palm_pos.dtype)
-    deepest = jnp.zeros((), palm_pos.dtype)
-    for k, g in enumerate(index):
-        local = (points_palm - data.geom_xpos[g]) @ data.geom_xmat[g]  # geom frame: x_local = R^T (x - c)
-        distance = _signed_distance(geoms.kind[k], jnp.asarray(geoms.size[k], palm_pos.dtype), local)
-        deepest = jnp.maximum(deepest, -jnp.min(distance))
-    return deepest
+    return jnp.maximum(-jnp.min(geom_clearance(geoms, data, points_palm).distance), 0.0)

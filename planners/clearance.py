@@ -22,6 +22,19 @@ is closer than ``c_k`` (pushing it out) and 0 otherwise (no approach); the row's
 at ``c_k + link_clearance`` to ``clearance_weight`` at ``c_k``, so rows switch on smoothly, and a
 weight above 1 lets clearance win its least-squares compromise with the fingertip task.
 
+Object-side candidates (beyond the link points). A feature of the object narrower than the link
+points' spacing can poke into a big flat geom between its points (the Dora palm box, 111 x 147 x 162
+mm, carries 24 clearance points; a mustard bottle's shoulder sat 15-28 mm inside it with no point in
+the bottle). So the problem also carries ``object_points``: surface samples of the object itself
+(``[planner] object_points``, area-weighted, world frame). For every non-fingertip link geom that
+:mod:`hands.geom_depth` measures exactly (box, capsule, sphere, cylinder; ellipsoid approximately),
+the nearest object point ``o`` has the signed distance ``s`` to the geom and the geom's outward
+distance gradient ``g`` there (world); the link point that coincides with ``o`` has the Jacobian
+``J_o``, and moving the link by ``-s'`` along ``g`` raises ``s`` by ``s'``, so its row is
+``-g^T J_o U = gain * (link_clearance - s)``. A body's row is whichever of its candidates (its
+worst link point by the GPIS, its geoms' nearest object points) has the largest violation, so the
+row count, and the compiled IK, do not change.
+
 Link-link rows (one per pair of fingers; the palm is left out, its sphere cover being too coarse). Among the checked sphere pairs (a, b) between the two groups the least clear one,
 ``d_ab = |c_a - c_b| - r_a - r_b``, gives the row ``u^T (J_a - J_b) U`` with ``u`` the unit vector
 from b to a, asked to equal ``gain * (self_clearance - d_ab)`` or 0, weighted like the object rows.
@@ -44,6 +57,7 @@ import numpy as np
 from gpis_jax import gpis as gp
 from gpis_jax.safe_math import safe_norm, safe_normalize
 from hands.collision import SelfCollisionSpheres
+from hands.geom_depth import geom_clearance, link_geoms
 from hands.kinematics import BodyPoints, fingertip_mask, points_jacobian, points_world, pose_hand, sample_body_points
 
 from .config import PlannerConfig
@@ -71,13 +85,18 @@ class ClearanceLayout(NamedTuple):
 
     object_groups: (G, P) bool, clearance point p lies on body group g; on_fingertip: (P,) bool, the
     point lies on a fingertip (distal) body. self_groups: (H, K) bool, checked sphere pair k joins
-    finger pair h (finger pairs that have any checked pair).
+    finger pair h (finger pairs that have any checked pair). group_body: (G,) the body id of each
+    object row. geoms: the non-fingertip link geoms checked against the object points
+    (:func:`hands.geom_depth.link_geoms`, those on a body with a row), geom_groups: (G, L) bool, geom
+    l lies on the body of row g.
     """
 
     object_groups: np.ndarray
     on_fingertip: np.ndarray
     self_groups: np.ndarray
     group_body: np.ndarray
+    geoms: object
+    geom_groups: np.ndarray
 
     @property
     def group_bodies(self) -> tuple:
@@ -99,8 +118,13 @@ def clearance_layout(hand, points: BodyPoints, spheres: SelfCollisionSpheres) ->
     self_groups = np.array(
         [[tuple(sorted((int(finger[a]), int(finger[b])))) == g for a, b in pairs] for g in sorted(pair_groups)],
         bool).reshape(len(pair_groups), len(pairs))
+    geoms = link_geoms(hand)
+    geom_body = [int(hand.mj_model.geom_bodyid[g]) for g in geoms.geom]
+    kept = [k for k, b in enumerate(geom_body) if b in bodies]  # every colliding link geom carries points
+    geoms = type(geoms)(tuple(geoms.geom[k] for k in kept), tuple(geoms.kind[k] for k in kept), geoms.size[kept])
+    geom_groups = np.array([[geom_body[k] == b for k in kept] for b in bodies], bool).reshape(len(bodies), len(kept))
     return ClearanceLayout(object_groups=object_groups, on_fingertip=on_fingertip, self_groups=self_groups,
-                           group_body=np.asarray(bodies, int))
+                           group_body=np.asarray(bodies, int), geoms=geoms, geom_groups=geom_groups)
 
 
 def _row_weight(violation, width):
@@ -125,9 +149,28 @@ class ClearanceRows(NamedTuple):
     self_violation: jax.Array
 
 
+def _object_side(hand, layout: ClearanceLayout, pose, object_points, link_clearance):
+    """Per object row (G,): the violation ``link_clearance - s`` of its geoms' nearest object point
+    (-inf for a body without a checked geom) and that candidate's row ``-g^T J_o`` (G, 6 + dof)
+    (module docstring, "Object-side candidates")."""
+    data = pose.data
+    points_palm = (object_points - pose.palm_pos) @ pose.palm_rot
+    near = geom_clearance(layout.geoms, data, points_palm)
+    body = np.asarray([int(hand.mj_model.geom_bodyid[g]) for g in layout.geoms.geom], int)
+    # the link point at the object point, in its body's frame: offset = R_b^T (o_palm - x_b)
+    offset = jnp.einsum("lji,lj->li", data.xmat[body], points_palm[near.point] - data.xpos[body])
+    direction = near.direction_palm @ pose.palm_rot.T  # world
+    row = -jnp.einsum("li,lij->lj", direction, points_jacobian(hand, pose, body, offset))
+    violation = jnp.where(jnp.asarray(layout.geom_groups), (link_clearance - near.distance)[None, :], -jnp.inf)
+    pick = jnp.argmax(violation, axis=1)
+    return jnp.take_along_axis(violation, pick[:, None], axis=1)[:, 0], row[pick]
+
+
 def clearance_rows(hand, points: BodyPoints, spheres: SelfCollisionSpheres, gpis: gp.GPIS, palm_pos, palm_rot, q,
-                   config: PlannerConfig) -> ClearanceRows:
-    """The link-object and link-link rows (module docstring) for ONE pose; zero rows when inactive."""
+                   config: PlannerConfig, object_points=None) -> ClearanceRows:
+    """The link-object and link-link rows (module docstring) for ONE pose; zero rows when inactive.
+    ``object_points`` (M, 3), world frame, m: the object's surface samples of the object-side
+    candidates (None or M = 0: link points alone)."""
     layout = clearance_layout(hand, points, spheres)
     pose = pose_hand(hand, palm_pos, palm_rot, q)
     dtype = pose.palm_pos.dtype
@@ -147,6 +190,12 @@ def clearance_rows(hand, points: BodyPoints, spheres: SelfCollisionSpheres, gpis
         normal = safe_normalize(means[:, 1:])
         offsets = jnp.asarray(points.offset, dtype)[pick]
         row = jnp.einsum("gi,gij->gj", normal, points_jacobian(hand, pose, layout.group_bodies, offsets))
+        if object_points is not None and object_points.shape[0] and layout.geoms.geom:
+            side_violation, side_row = _object_side(hand, layout, pose, jnp.asarray(object_points, dtype),
+                                                    config.link_clearance)
+            use = side_violation > object_violation
+            object_violation = jnp.where(use, side_violation, object_violation)
+            row = jnp.where(use[:, None], side_row, row)
         weight = config.clearance_weight * _row_weight(object_violation, config.link_clearance)
         rows.append(weight[:, None] * row)
         targets.append(weight * config.collision_gain * jnp.maximum(object_violation, 0.0))

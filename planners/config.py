@@ -45,6 +45,7 @@ class PlannerConfig:
     tip_clearance: float = -0.0005  # fingertip (distal) links may sink at most this deep, the pads touching (m; negative: inside)
     clearance_weight: float = 1.0  # weight of an active clearance row against the fingertip task's rows (least squares)
     clearance_tol: float = 0.0003  # converged also needs every link-object clearance row's violation (required minus actual clearance) below this (m; inf: the paper's test alone)
+    object_points: int = 256  # link-object clearance task: also keep this many object surface points (area-weighted; a cloud's own) link_clearance out of the non-fingertip link geoms (0: link points alone; planners/clearance.py)
     self_collision_gain: float = 0.5  # link-link clearance task: share of a violation corrected per step (0: off, the paper)
     self_clearance: float = 0.002  # clearance kept between links of different fingers / the palm (m)
     attractor_spacing: float = 1.0  # attractors of different fingers keep this many fingertip widths apart (0: off, the paper)
@@ -94,6 +95,7 @@ class PlannerConfig:
         require(self.ray_samples >= 2 and self.bisection_steps >= 0, section, "ray_samples >= 2, bisection_steps >= 0")
         require(self.give_up_steps >= 0, section, "give_up_steps must be >= 0 (0: off)")
         require(0 < self.give_up_ratio <= 1, section, "give_up_ratio must be in (0, 1]")
+        require(self.object_points >= 0, section, f"object_points must be >= 0 (0: off), got {self.object_points}")
         require(self.compact_min_rows >= 0, section, "compact_min_rows must be >= 0 (0: automatic)")
 
 
@@ -339,7 +341,7 @@ def apply_overrides(config: Config, *, poses: int | None = None, max_steps: int 
 
 
 PAPER_METHOD = dict(collision_gain=0.0, self_collision_gain=0.0, attractor_spacing=0.0, opposition_gain=0.0, give_up_steps=0,
-                    attractor_init="centre", palm_target="centre")
+                    attractor_init="centre", palm_target="centre", object_points=0)
 """The ``[planner]`` switches that turn the improvements off: the paper's method (``configs/paper.toml``)."""
 PAPER_GRID = dict(up="polar", attempts=1)
 """The ``[grid]`` switches of the paper's method: the palm's up axis along e_phi (Sec. IV-B)."""

@@ -85,7 +85,8 @@ def trace_figures(sweep, planner_config):
     """Figs. 8-10 from a trace of the first converged pose (or pose 0) of a sweep: trajectories,
     joint angles with limits, deviations. Returns ``(fig8, fig9, fig10)``."""
     index = int(np.argmax(sweep.result.converged)) if sweep.result.converged.any() else 0
-    problem = make_problem(sweep.hand, sweep.gpis, sweep.surface_points, sweep.gpis.centre.dtype)
+    problem = make_problem(sweep.hand, sweep.gpis, sweep.surface_points, sweep.gpis.centre.dtype,
+                           object_points=sweep.object_points)
     steps = int(max(sweep.result.steps[index] + 20, 50))
     _, info = plan_trace(problem, sweep.grid.palm_pos[index], sweep.grid.palm_rot[index], planner_config, num_steps=steps)
     hand = sweep.hand

@@ -154,7 +154,10 @@ class Problem(NamedTuple):
     hand: a :class:`hands.kinematics.Hand`; gpis: a fitted :class:`gpis_jax.gpis.GPIS`;
     surface_points: (m, 3) the GPIS's training surface samples in metres (attractor fallback);
     clearance_points: the link-object clearance points (:func:`planners.clearance.clearance_points`);
-    spheres: the hand's :class:`hands.collision.SelfCollisionSpheres` (link-link clearance).
+    spheres: the hand's :class:`hands.collision.SelfCollisionSpheres` (link-link clearance);
+    object_points: (M, 3) m, world: surface samples of the object that the link-object clearance
+    task keeps out of the non-fingertip link geoms (``[planner] object_points``,
+    :mod:`planners.clearance`; M = 0: off).
     """
 
     hand: object
@@ -162,35 +165,41 @@ class Problem(NamedTuple):
     surface_points: jax.Array
     clearance_points: BodyPoints
     spheres: SelfCollisionSpheres
+    object_points: jax.Array
 
 
-def make_problem(hand, gpis: gp.GPIS, surface_points, dtype=jnp.float32) -> Problem:
-    """A :class:`Problem` with every floating array (hand limits and axes, GPIS, samples) in ``dtype``."""
+def make_problem(hand, gpis: gp.GPIS, surface_points, dtype=jnp.float32, object_points=None) -> Problem:
+    """A :class:`Problem` with every floating array (hand limits and axes, GPIS, samples) in ``dtype``;
+    ``object_points`` (M, 3) world, m (None: none, the clearance task checks link points alone)."""
+    object_points = np.zeros((0, 3)) if object_points is None else np.asarray(object_points, float).reshape(-1, 3)
     return cast_floating(Problem(hand=hand, gpis=gpis, surface_points=np.asarray(surface_points),
-                                 clearance_points=clearance_points(hand), spheres=build_self_collision(hand)), dtype)
+                                 clearance_points=clearance_points(hand), spheres=build_self_collision(hand),
+                                 object_points=object_points), dtype)
 
 
 def stack_problems(problems) -> Problem:
     """One *stacked* :class:`Problem` for several objects planned by the same hand: ``gpis`` and
     ``surface_points`` gain a leading object axis (O, ...), the hand's parts are shared (taken from
-    the first). Plan it with ``object_index`` (B,) naming each pose's object (:func:`plan`); the
+    the first; ``object_points`` stack too). Plan it with ``object_index`` (B,) naming each pose's object (:func:`plan`); the
     objects' GPIS must have the same training size (``[gpis] num_samples``) and dtype.
     """
     problems = list(problems)
     if not problems:
         raise OptionError("stack_problems: no problems to stack")
     first = problems[0]
-    signature = _abstract_key((first.gpis, first.surface_points))
+    signature = _abstract_key((first.gpis, first.surface_points, first.object_points))
     for k, problem in enumerate(problems[1:], start=1):
         if problem.hand.name != first.hand.name:
             raise OptionError(f"stack_problems: problem {k} is for hand {problem.hand.name!r}, problem 0 for "
                               f"{first.hand.name!r}; stack the objects of one hand")
-        if _abstract_key((problem.gpis, problem.surface_points)) != signature:
+        if _abstract_key((problem.gpis, problem.surface_points, problem.object_points)) != signature:
             raise OptionError(f"stack_problems: problem {k}'s GPIS has {np.shape(problem.surface_points)[0]} surface "
-                              f"samples / another dtype than problem 0's ({np.shape(first.surface_points)[0]}); "
-                              "only GPIS of one training size stack")
-    stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *[(p.gpis, p.surface_points) for p in problems])
-    return first._replace(gpis=stacked[0], surface_points=stacked[1])
+                              f"samples and {np.shape(problem.object_points)[0]} object points / another dtype than "
+                              f"problem 0's ({np.shape(first.surface_points)[0]}, {np.shape(first.object_points)[0]}); "
+                              "only problems of one training size and object-point count stack")
+    stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves),
+                                     *[(p.gpis, p.surface_points, p.object_points) for p in problems])
+    return first._replace(gpis=stacked[0], surface_points=stacked[1], object_points=stacked[2])
 
 
 def is_stacked(problem: Problem) -> bool:
@@ -201,7 +210,7 @@ def is_stacked(problem: Problem) -> bool:
 def select_problem(problem: Problem, k) -> Problem:
     """Object ``k`` (an int or a traced index) of a stacked problem, as a one-object :class:`Problem`."""
     return problem._replace(gpis=jax.tree_util.tree_map(lambda leaf: leaf[k], problem.gpis),
-                            surface_points=problem.surface_points[k])
+                            surface_points=problem.surface_points[k], object_points=problem.object_points[k])
 
 
 def _per_pose(function, problem: Problem, object_index):
@@ -276,7 +285,8 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
 
     rows = None
     if config.enabled("collision_gain") or config.enabled("self_collision_gain"):
-        rows = clearance_rows(hand, problem.clearance_points, problem.spheres, gpis, state.palm_pos, state.palm_rot, state.q, config)
+        rows = clearance_rows(hand, problem.clearance_points, problem.spheres, gpis, state.palm_pos, state.palm_rot, state.q, config,
+                              problem.object_points)
         if rows.object_violation.shape[0]:  # beyond the paper: the links must be clear too (clearance_tol)
             converged = converged & jnp.all(rows.object_violation < config.clearance_tol)
             residual = jnp.maximum(residual, jnp.max(rows.object_violation) / config.clearance_tol)

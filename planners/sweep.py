@@ -43,7 +43,8 @@ METHODS = ("attractor", "baseline")
 
 class Sweep(NamedTuple):
     """Everything a sweep produced (host data): summary (the ``results.json`` dict), result
-    (per-pose :class:`GraspResult`), grid, gpis (the model planned on), hand, surface_points (m, 3)."""
+    (per-pose :class:`GraspResult`), grid, gpis (the model planned on), hand, surface_points (m, 3),
+    object_points (M, 3) the planner's object points (``Problem.object_points``; None: none)."""
 
     summary: dict
     result: GraspResult
@@ -51,6 +52,7 @@ class Sweep(NamedTuple):
     gpis: gp.GPIS
     hand: object
     surface_points: np.ndarray
+    object_points: np.ndarray | None = None
 
 
 def device_description() -> str:
@@ -83,6 +85,18 @@ class Prepared(NamedTuple):
     started: float
 
 
+def object_surface_points(source, count: int, seed: int) -> np.ndarray | None:
+    """``count`` area-weighted random points of the object's surface (world frame, m; a random subset
+    of a cloud's points, padded by repeating one when the cloud is smaller, so every object of a
+    dataset has the same count and compiles alike); None when ``count`` is 0."""
+    if not count:
+        return None
+    points = dense_samples(source, count, seed=seed).points
+    if len(points) < count:
+        points = np.concatenate([points, np.repeat(points[:1], count - len(points), axis=0)])
+    return points
+
+
 def prepare_sweep(hand, object_spec: str, config: Config = Config(), *, scale: float | None = None,
                   name: str | None = None, dtype=jnp.float32) -> Prepared:
     """Fit the object's GPIS, check its fidelity (``fidelity_guard``), lay out the palm grid and build the
@@ -94,12 +108,12 @@ def prepare_sweep(hand, object_spec: str, config: Config = Config(), *, scale: f
     model = model.astype(dtype)
     hand = load_hand(hand) if isinstance(hand, str) else hand
     grid = palm_grid(hand, samples.points, np.asarray(model.centre), config.grid)
-    problem = make_problem(hand, model, samples.points, dtype)
+    # the planner's object points and the judge's are independent samples (other seeds), so the judge
+    # is not handed the very points the planner kept clear
+    planning_points = object_surface_points(source, config.planner.object_points, config.gpis.sample_seed + 1)
+    problem = make_problem(hand, model, samples.points, dtype, object_points=planning_points)
     starts = attempt_starts(hand, grid, config.grid.attempts)
-    count = config.evaluation.object_points
-    object_points = dense_samples(source, count, seed=config.gpis.sample_seed).points if count else None
-    if object_points is not None and len(object_points) < count:  # a small cloud: pad, so every object compiles alike
-        object_points = np.concatenate([object_points, np.repeat(object_points[:1], count - len(object_points), axis=0)])
+    object_points = object_surface_points(source, config.evaluation.object_points, config.gpis.sample_seed)
     return Prepared(model, fit_report, fidelity, samples, source, grid, starts, problem, mesh_distance, object_points,
                     started)
 
@@ -134,7 +148,7 @@ def finish_sweep(prepared: Prepared, result: GraspResult, timing: dict, config: 
         penetration_source="mesh" if prepared.mesh_distance is not None else "gpis", fidelity=prepared.fidelity,
         object_spec=str(object_spec), scale=scale)
     return Sweep(summary=summary, result=result, grid=grid, gpis=prepared.model, hand=problem.hand,
-                 surface_points=np.asarray(prepared.samples.points))
+                 surface_points=np.asarray(prepared.samples.points), object_points=np.asarray(problem.object_points))
 
 
 def run_sweep(hand_spec: str, object_spec: str, config: Config = Config(), *, method: str = "attractor",

@@ -406,3 +406,52 @@ def test_paper_toml_is_the_paper_method():
     from planners.config import paper_method
 
     assert PAPER == paper_method(Config())
+
+
+def test_an_object_point_between_the_palm_points_pushes_the_palm_off(sphere_problem):
+    """The object-side candidates (planners/clearance.py): an object point 2 cm inside the Dora palm
+    box, between its clearance points (no link point near it), makes the palm's row active with the
+    violation link_clearance + 2 cm; the row is the derivative of that point's signed distance to the
+    palm geom along U (finite differences of the integrated pose, float64); and the clearance task
+    alone (alpha = beta = 0) pushes the palm off it. Without object points nothing acts."""
+    from hands.geom_depth import geom_clearance, link_geoms
+    from hands.kinematics import forward
+    from hands.se3 import integrate_palm_pose
+
+    base, _ = sphere_problem
+    hand = base.hand
+    model = hand.mj_model
+    palm = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "palm")
+    front = model.geom_pos[palm][0] + model.geom_size[palm][0]
+    palm_pos, palm_rot = np.array([0.6, 0.0, 0.0]), np.eye(3)  # far from the sphere: the GPIS rows are idle
+    point = palm_pos + np.array([front - 0.02, 0.011, 0.013])
+    problem = base._replace(object_points=jnp.asarray(point[None]))
+    config = dataclasses.replace(Config().planner, alpha=0.0, beta=0.0)
+    state = _state_at(problem, palm_pos, palm_rot)
+    idle = clearance_rows(hand, problem.clearance_points, problem.spheres, problem.gpis, state.palm_pos, state.palm_rot,
+                          state.q, config)
+    assert float(jnp.max(idle.object_violation)) < 0.0  # the link points alone see nothing
+    rows = clearance_rows(hand, problem.clearance_points, problem.spheres, problem.gpis, state.palm_pos, state.palm_rot,
+                          state.q, config, problem.object_points)
+    assert float(jnp.max(rows.object_violation)) == pytest.approx(config.link_clearance + 0.02, abs=1e-9)
+    row = np.asarray(rows.jacobian[int(jnp.argmax(rows.object_violation))]) / config.clearance_weight
+
+    geoms = link_geoms(hand)
+    k = geoms.geom.index(palm)
+    one = type(geoms)((palm,), (geoms.kind[k],), geoms.size[k:k + 1])
+
+    def distance(u):
+        pos, rot = integrate_palm_pose(jnp.asarray(palm_pos), jnp.asarray(palm_rot), u[:6])
+        return geom_clearance(one, forward(hand, state.q + u[6:]), (jnp.asarray(point[None]) - pos) @ rot).distance[0]
+
+    direction = np.random.default_rng(0).normal(size=row.shape)
+    h = 1e-6
+    numeric = (distance(jnp.asarray(h * direction)) - distance(jnp.asarray(-h * direction))) / (2 * h)
+    assert float(numeric) == pytest.approx(float(row @ direction), rel=1e-5, abs=1e-9)
+
+    step = jax.jit(lambda s: plan_step(s, problem, config)[0])
+    for _ in range(60):
+        state = step(state)
+    after = clearance_rows(hand, problem.clearance_points, problem.spheres, problem.gpis, state.palm_pos, state.palm_rot,
+                           state.q, config, problem.object_points)
+    assert float(jnp.max(after.object_violation)) < 0.001

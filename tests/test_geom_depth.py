@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from hands.geom_depth import _signed_distance, link_geoms, points_depth
+from hands.geom_depth import geom_signed_distance, link_geoms, points_depth
 from hands.kinematics import link_points, load_hand
 
 G = mujoco.mjtGeom
@@ -25,7 +25,7 @@ G = mujoco.mjtGeom
     (G.mjGEOM_ELLIPSOID, (0.02, 0.03, 0.04), (0.0, 0.0, 0.0), -0.02),
 ])
 def test_signed_distances_of_the_geom_kinds(kind, size, point, expected):
-    value = jax.jit(lambda p: _signed_distance(int(kind), jnp.asarray(size, jnp.float64), p))(jnp.asarray([point], jnp.float64))
+    value = jax.jit(lambda p: geom_signed_distance(int(kind), jnp.asarray(size, jnp.float64), p))(jnp.asarray([point], jnp.float64))
     np.testing.assert_allclose(np.asarray(value), [expected], atol=1e-12)
 
 
@@ -55,3 +55,35 @@ def test_a_point_between_the_palm_sample_points_is_seen():
     pos = np.array([0.1, -0.2, 0.3])
     moved = pos + inside @ rot.T
     assert float(points_depth(hand, geoms, pos, rot, q, moved)) == pytest.approx(0.02, abs=1e-5)
+
+
+@pytest.mark.parametrize("kind, size", [(G.mjGEOM_BOX, (0.02, 0.03, 0.04)), (G.mjGEOM_CAPSULE, (0.01, 0.03, 0.0)),
+                                        (G.mjGEOM_CYLINDER, (0.02, 0.03, 0.0)), (G.mjGEOM_SPHERE, (0.02, 0.0, 0.0))])
+def test_geom_clearance_picks_the_nearest_point_and_its_escape_direction(kind, size):
+    """geom_clearance (the planner's object-side rows): the nearest point, and a unit direction that
+    is the central finite difference of the signed distance there (float64), finite at the centre."""
+    from hands.geom_depth import GeomClearance, LinkGeoms, geom_clearance
+
+    class Placed:  # a geom at the palm origin, turned: what hands.kinematics.forward gives
+        geom_xpos = jnp.asarray([[0.01, -0.02, 0.03]])
+        geom_xmat = jnp.asarray([[[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]])
+
+    geoms = LinkGeoms((0,), (int(kind),), np.asarray([size], float))
+    rng = np.random.default_rng(3)
+    points = jnp.asarray(np.concatenate([rng.normal(0.0, 0.04, (40, 3)) + Placed.geom_xpos, Placed.geom_xpos + 0.003]))
+    found = jax.jit(lambda p: geom_clearance(geoms, Placed, p))(points)
+    assert isinstance(found, GeomClearance)
+
+    def distance(p):
+        local = (p - Placed.geom_xpos[0]) @ Placed.geom_xmat[0]
+        return geom_signed_distance(int(kind), jnp.asarray(size, jnp.float64), local)
+
+    every = distance(points)
+    assert int(found.point[0]) == int(np.argmin(np.asarray(every)))
+    assert float(found.distance[0]) == pytest.approx(float(every.min()), abs=1e-15)
+    nearest, h = points[int(found.point[0])], 1e-6
+    numeric = np.array([(distance(nearest[None] + h * e)[0] - distance(nearest[None] - h * e)[0]) / (2 * h) for e in np.eye(3)])
+    np.testing.assert_allclose(np.asarray(found.direction_palm[0]), numeric, atol=1e-6)
+    assert np.linalg.norm(numeric) == pytest.approx(1.0, abs=1e-6)
+    at_centre = geom_clearance(geoms, Placed, Placed.geom_xpos)
+    assert np.all(np.isfinite(np.asarray(at_centre.direction_palm)))

@@ -59,7 +59,13 @@ def main(argv=None):
           "| held A / B among converged | grasps/s (sim) | grasps/s (total) | steps/s | agreement |", flush=True)
     print("|---" * 12 + "|", flush=True)
     batch = {} if args.batch is None else {"batch": args.batch}
-    for folder in args.sweeps:
+    settings = {"sweeps": args.sweeps, "backends": backends, "squeezes": squeezes, "limit": args.limit,
+                "config": dataclasses.asdict(ValidationConfig())}
+
+    def save(partial: bool):
+        write_results(args.out, "validation", settings, rows, partial=partial)
+
+    for number, folder in enumerate(args.sweeps, start=1):
         summary = json.loads((Path(folder) / "results.json").read_text())
         first_outcome = None
         for squeeze in squeezes:
@@ -96,8 +102,7 @@ def main(argv=None):
                       f"| {_percent(row['held_lift_converged'])} / {_percent(row['held_push_converged'])} "
                       f"| {row['grasps_per_s_simulation']:.2f} | {row['grasps_per_s_total']:.2f} "
                       f"| {row['steps_per_s']:.0f} | {_percent(row['agreement'])} |", flush=True)
-    write_results(args.out, "validation", {"sweeps": args.sweeps, "backends": backends, "squeezes": squeezes,
-                                           "limit": args.limit, "config": dataclasses.asdict(ValidationConfig())}, rows)
+        save(partial=number < len(args.sweeps))  # after every sweep: a run cut short keeps what it measured
 
 
 if __name__ == "__main__":

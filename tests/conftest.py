@@ -58,6 +58,15 @@ def _release_compiled_programs():
     clear_compiled()
 
 
+def pytest_collection_modifyitems(items):
+    """Files holding a ``slow`` test first (stable otherwise): with ``--dist loadfile`` the workers take
+    files in this order, so the long ones start early instead of ending the run alone."""
+    slow_files = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in slow_files)
+
+
 def pytest_terminal_summary(terminalreporter):
+    if not _PEAK_MAPS[0]:  # the controller of parallel workers ran no test itself
+        return
     terminalreporter.write_line(f"peak memory mappings of the test process (before each module's release): "
                                 f"{_PEAK_MAPS[0]} (limit: vm.max_map_count)")

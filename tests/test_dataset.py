@@ -105,6 +105,7 @@ def _assert_same_plans(one: dict, other: dict, where: str, max_flips: int = 1) -
         np.testing.assert_allclose(one[field][same], other[field][same], rtol=0, atol=atol, err_msg=f"{where} {field}")
 
 
+@pytest.mark.slow
 def test_sharded_sweep_equals_the_single_device_sweep_pose_for_pose(sharded):
     for name in ("sphere", "ball"):
         _assert_same_plans(_arrays(sharded / "d1" / "dora" / name), _arrays(sharded / "d4" / "dora" / name), name)
@@ -158,6 +159,7 @@ def test_resume_replans_only_the_unfinished_object(sharded):
         _assert_same_plans(_arrays(sharded / "d1" / "dora" / name), _arrays(sharded / "r" / "dora" / name), name)
 
 
+@pytest.mark.slow
 def test_two_processes_with_jax_distributed_plan_and_merge(tmp_path):
     _ball(tmp_path / "ball.obj")
     with socket.socket() as probe:

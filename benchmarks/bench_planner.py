@@ -30,6 +30,7 @@ from hands.kinematics import load_hand  # noqa: E402
 from planners.config import GridConfig, load_config  # noqa: E402
 from planners.grid import palm_grid  # noqa: E402
 from planners.planner import advance, initial_states, make_problem  # noqa: E402
+from planners.sweep import planning_object_points  # noqa: E402
 
 COLUMNS = (("batch", "5d"), ("us_per_iteration", "9.1f"), ("us_per_pose_step", "8.2f"), ("compile_s", "5.1f"))
 
@@ -55,7 +56,8 @@ def main(argv=None):
     fitted = fit_object(args.object, config.gpis)
     model = fitted.model.astype(dtype)
     hand = load_hand(args.hand)
-    problem = make_problem(hand, model, fitted.samples.points, dtype)
+    problem = make_problem(hand, model, fitted.samples.points, dtype,
+                           object_points=planning_object_points(fitted.source, config))  # as a sweep plans
     rows = []
     for batch in parse_list(args.batches, int):
         side = int(np.ceil(np.sqrt(batch)))

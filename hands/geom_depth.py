@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from gpis_jax.safe_math import safe_norm
+from gpis_jax.safe_math import safe_norm, safe_normalize
 
 from .collision import colliding_link_geoms
 from .kinematics import Hand, fingertip_mask, forward
@@ -101,7 +101,7 @@ def geom_clearance(geoms: LinkGeoms, data, points_palm) -> GeomClearance:
         gradient = jax.grad(lambda x, kind=geoms.kind[k], size=size: geom_signed_distance(kind, size, x[None])[0])(local[pick])
         distances.append(distance[pick])
         picks.append(pick)
-        directions.append(rot @ gradient)
+        directions.append(safe_normalize(rot @ gradient))  # unit also at ties (box edges, on an axis)
     if not distances:
         dtype = points_palm.dtype
         return GeomClearance(jnp.zeros((0,), dtype), jnp.zeros((0,), jnp.int32), jnp.zeros((0, 3), dtype))

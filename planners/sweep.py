@@ -97,6 +97,14 @@ def object_surface_points(source, count: int, seed: int) -> np.ndarray | None:
     return points
 
 
+def planning_object_points(source, config: Config) -> np.ndarray | None:
+    """The planner's object points (``Problem.object_points``: ``[planner] object_points`` of them,
+    world frame, m; None when 0). Drawn with seed ``[gpis] sample_seed + 1``, so they are another
+    sample than the judge's ``[evaluation] object_points`` (seed ``sample_seed``): the judge is not
+    handed the very points the planner kept clear."""
+    return object_surface_points(source, config.planner.object_points, config.gpis.sample_seed + 1)
+
+
 def prepare_sweep(hand, object_spec: str, config: Config = Config(), *, scale: float | None = None,
                   name: str | None = None, dtype=jnp.float32) -> Prepared:
     """Fit the object's GPIS, check its fidelity (``fidelity_guard``), lay out the palm grid and build the
@@ -108,10 +116,7 @@ def prepare_sweep(hand, object_spec: str, config: Config = Config(), *, scale: f
     model = model.astype(dtype)
     hand = load_hand(hand) if isinstance(hand, str) else hand
     grid = palm_grid(hand, samples.points, np.asarray(model.centre), config.grid)
-    # the planner's object points and the judge's are independent samples (other seeds), so the judge
-    # is not handed the very points the planner kept clear
-    planning_points = object_surface_points(source, config.planner.object_points, config.gpis.sample_seed + 1)
-    problem = make_problem(hand, model, samples.points, dtype, object_points=planning_points)
+    problem = make_problem(hand, model, samples.points, dtype, object_points=planning_object_points(source, config))
     starts = attempt_starts(hand, grid, config.grid.attempts)
     object_points = object_surface_points(source, config.evaluation.object_points, config.gpis.sample_seed)
     return Prepared(model, fit_report, fidelity, samples, source, grid, starts, problem, mesh_distance, object_points,

@@ -408,12 +408,15 @@ def test_paper_toml_is_the_paper_method():
     assert PAPER == paper_method(Config())
 
 
-def test_an_object_point_between_the_palm_points_pushes_the_palm_off(sphere_problem):
-    """The object-side candidates (planners/clearance.py): an object point 2 cm inside the Dora palm
-    box, between its clearance points (no link point near it), makes the palm's row active with the
-    violation link_clearance + 2 cm; the row is the derivative of that point's signed distance to the
-    palm geom along U (finite differences of the integrated pose, float64); and the clearance task
-    alone (alpha = beta = 0) pushes the palm off it. Without object points nothing acts."""
+@pytest.mark.parametrize("link", ["palm", "finger"])
+def test_an_object_point_inside_a_link_geom_pushes_the_link_off(sphere_problem, link):
+    """The object-side candidates (planners/clearance.py). "palm": an object point 2 cm inside the Dora
+    palm box, between its clearance points (no link point near it), palm in the world frame; "finger":
+    a point inside a finger link's geom (a body turned against the palm), the palm turned arbitrarily.
+    The row gets active with the violation link_clearance - s (s: the point's signed distance to the
+    geom; -2 cm for the palm); the row is the derivative of the point's smallest signed distance to the
+    link geoms along U (finite differences of the integrated pose, float64); and the clearance task
+    alone (alpha = beta = 0) pushes the link off. Without object points nothing acts."""
     from hands.geom_depth import geom_clearance, link_geoms
     from hands.kinematics import forward
     from hands.se3 import integrate_palm_pose
@@ -421,29 +424,40 @@ def test_an_object_point_between_the_palm_points_pushes_the_palm_off(sphere_prob
     base, _ = sphere_problem
     hand = base.hand
     model = hand.mj_model
+    geoms = link_geoms(hand)
     palm = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "palm")
-    front = model.geom_pos[palm][0] + model.geom_size[palm][0]
-    palm_pos, palm_rot = np.array([0.6, 0.0, 0.0]), np.eye(3)  # far from the sphere: the GPIS rows are idle
-    point = palm_pos + np.array([front - 0.02, 0.011, 0.013])
+    palm_pos = np.array([0.6, 0.0, 0.0])  # far from the sphere: the GPIS rows are idle
+    if link == "palm":
+        palm_rot = np.eye(3)
+        front = model.geom_pos[palm][0] + model.geom_size[palm][0]
+        local = np.array([front - 0.02, 0.011, 0.013])  # palm frame
+    else:
+        palm_rot = np.linalg.qr(np.random.default_rng(1).normal(size=(3, 3)))[0]
+        palm_rot *= np.linalg.det(palm_rot)
+        finger = next(g for g in geoms.geom if model.geom_bodyid[g] != model.geom_bodyid[palm])
+        data = forward(hand, _state_at(base, palm_pos, palm_rot).q)
+        assert not np.allclose(np.asarray(data.xmat[model.geom_bodyid[finger]]), np.eye(3), atol=1e-3)
+        local = np.asarray(data.geom_xpos[finger]) + np.asarray(data.geom_xmat[finger]) @ (0.3 * model.geom_size[finger])
+    point = palm_pos + palm_rot @ local
     problem = base._replace(object_points=jnp.asarray(point[None]))
     config = dataclasses.replace(Config().planner, alpha=0.0, beta=0.0)
     state = _state_at(problem, palm_pos, palm_rot)
     idle = clearance_rows(hand, problem.clearance_points, problem.spheres, problem.gpis, state.palm_pos, state.palm_rot,
                           state.q, config)
     assert float(jnp.max(idle.object_violation)) < 0.0  # the link points alone see nothing
+
+    def distance(u):  # the point's smallest signed distance to the link geoms, the pose moved by U = u
+        pos, rot = integrate_palm_pose(jnp.asarray(palm_pos), jnp.asarray(palm_rot), u[:6])
+        return jnp.min(geom_clearance(geoms, forward(hand, state.q + u[6:]), (jnp.asarray(point[None]) - pos) @ rot).distance)
+
     rows = clearance_rows(hand, problem.clearance_points, problem.spheres, problem.gpis, state.palm_pos, state.palm_rot,
                           state.q, config, problem.object_points)
-    assert float(jnp.max(rows.object_violation)) == pytest.approx(config.link_clearance + 0.02, abs=1e-9)
+    depth = float(distance(jnp.zeros(6 + hand.dof)))
+    assert depth < 0.0
+    if link == "palm":
+        assert depth == pytest.approx(-0.02, abs=1e-9)
+    assert float(jnp.max(rows.object_violation)) == pytest.approx(config.link_clearance - depth, abs=1e-9)
     row = np.asarray(rows.jacobian[int(jnp.argmax(rows.object_violation))]) / config.clearance_weight
-
-    geoms = link_geoms(hand)
-    k = geoms.geom.index(palm)
-    one = type(geoms)((palm,), (geoms.kind[k],), geoms.size[k:k + 1])
-
-    def distance(u):
-        pos, rot = integrate_palm_pose(jnp.asarray(palm_pos), jnp.asarray(palm_rot), u[:6])
-        return geom_clearance(one, forward(hand, state.q + u[6:]), (jnp.asarray(point[None]) - pos) @ rot).distance[0]
-
     direction = np.random.default_rng(0).normal(size=row.shape)
     h = 1e-6
     numeric = (distance(jnp.asarray(h * direction)) - distance(jnp.asarray(-h * direction))) / (2 * h)

@@ -87,8 +87,8 @@ class ClearanceLayout(NamedTuple):
     point lies on a fingertip (distal) body. self_groups: (H, K) bool, checked sphere pair k joins
     finger pair h (finger pairs that have any checked pair). group_body: (G,) the body id of each
     object row. geoms: the non-fingertip link geoms checked against the object points
-    (:func:`hands.geom_depth.link_geoms`, those on a body with a row), geom_groups: (G, L) bool, geom
-    l lies on the body of row g.
+    (:func:`hands.geom_depth.link_geoms`, those on a body with a row), geom_body: (L,) the body id of
+    each of them.
     """
 
     object_groups: np.ndarray
@@ -96,7 +96,7 @@ class ClearanceLayout(NamedTuple):
     self_groups: np.ndarray
     group_body: np.ndarray
     geoms: object
-    geom_groups: np.ndarray
+    geom_body: np.ndarray
 
     @property
     def group_bodies(self) -> tuple:
@@ -122,9 +122,9 @@ def clearance_layout(hand, points: BodyPoints, spheres: SelfCollisionSpheres) ->
     geom_body = [int(hand.mj_model.geom_bodyid[g]) for g in geoms.geom]
     kept = [k for k, b in enumerate(geom_body) if b in bodies]  # every colliding link geom carries points
     geoms = type(geoms)(tuple(geoms.geom[k] for k in kept), tuple(geoms.kind[k] for k in kept), geoms.size[kept])
-    geom_groups = np.array([[geom_body[k] == b for k in kept] for b in bodies], bool).reshape(len(bodies), len(kept))
     return ClearanceLayout(object_groups=object_groups, on_fingertip=on_fingertip, self_groups=self_groups,
-                           group_body=np.asarray(bodies, int), geoms=geoms, geom_groups=geom_groups)
+                           group_body=np.asarray(bodies, int), geoms=geoms,
+                           geom_body=np.asarray([geom_body[k] for k in kept], int))
 
 
 def _row_weight(violation, width):
@@ -156,12 +156,13 @@ def _object_side(hand, layout: ClearanceLayout, pose, object_points, link_cleara
     data = pose.data
     points_palm = (object_points - pose.palm_pos) @ pose.palm_rot
     near = geom_clearance(layout.geoms, data, points_palm)
-    body = np.asarray([int(hand.mj_model.geom_bodyid[g]) for g in layout.geoms.geom], int)
+    body = layout.geom_body
     # the link point at the object point, in its body's frame: offset = R_b^T (o_palm - x_b)
     offset = jnp.einsum("lji,lj->li", data.xmat[body], points_palm[near.point] - data.xpos[body])
     direction = near.direction_palm @ pose.palm_rot.T  # world
     row = -jnp.einsum("li,lij->lj", direction, points_jacobian(hand, pose, body, offset))
-    violation = jnp.where(jnp.asarray(layout.geom_groups), (link_clearance - near.distance)[None, :], -jnp.inf)
+    on_row = layout.group_body[:, None] == body[None, :]  # (G, L): geom l lies on the body of row g
+    violation = jnp.where(jnp.asarray(on_row), (link_clearance - near.distance)[None, :], -jnp.inf)
     pick = jnp.argmax(violation, axis=1)
     return jnp.take_along_axis(violation, pick[:, None], axis=1)[:, 0], row[pick]
 

@@ -44,7 +44,7 @@ METHODS = ("attractor", "baseline")
 class Sweep(NamedTuple):
     """Everything a sweep produced (host data): summary (the ``results.json`` dict), result
     (per-pose :class:`GraspResult`), grid, gpis (the model planned on), hand, surface_points (m, 3),
-    object_points (M, 3) the planner's object points (``Problem.object_points``; None: none)."""
+    object_points (M, 3) the planner's object points (``Problem.object_points``; M = 0 or None: none)."""
 
     summary: dict
     result: GraspResult

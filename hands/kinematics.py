@@ -419,7 +419,11 @@ def _point_blocks(hand: Hand, data, body, points_palm):
 def _finger_blocks_geometric(hand: Hand, q):
     """Palm-frame finger blocks from MJX joint axes and anchors (what ``mj_jacSite`` computes):
     column k = ``[axis_k x (p_tip - anchor_k), axis_k]`` for the joints on the tip's chain."""
-    data = forward(hand, q)
+    return _finger_blocks_of_data(hand, forward(hand, q))
+
+
+def _finger_blocks_of_data(hand: Hand, data):
+    """:func:`_finger_blocks_geometric` of a computed kinematics pass ``data`` (palm frame)."""
     sites = np.asarray(hand.tip_site_ids)
     tip_pos, tip_rot = data.site_xpos[sites], data.site_xmat[sites]
     linear = _point_blocks(hand, data, hand.tip_body_ids, tip_pos)  # (n, 3, dof)
@@ -508,7 +512,19 @@ def fingertip_frames_and_jacobian(hand: Hand, palm_pos, palm_rot, q, method: str
         raise OptionError(f"method {method!r} unknown; methods: {', '.join(JACOBIAN_METHODS)}")
     q = _float(q)
     blocks = _finger_blocks_autodiff if method == "autodiff" else _finger_blocks_geometric
-    linear, angular, tip_pos_palm, tip_rot_palm = blocks(hand, q)  # palm frame: (n,3,dof), (n,3,dof), (n,3), (n,3,3)
+    return _tip_frames_and_jacobian(hand, palm_pos, palm_rot, *blocks(hand, q))
+
+
+def pose_fingertip_frames_and_jacobian(hand: Hand, pose: HandPose):
+    """:func:`fingertip_frames_and_jacobian` (``method="geometric"``) of a computed :class:`HandPose`,
+    so that one forward-kinematics pass serves the fingertip task, the clearance rows and the link
+    points of a planning step: ``(tip_pos_world (n, 3) m, tip_normal_world (n, 3), J_k (6n, 6 + dof))``."""
+    return _tip_frames_and_jacobian(hand, pose.palm_pos, pose.palm_rot, *_finger_blocks_of_data(hand, pose.data))
+
+
+def _tip_frames_and_jacobian(hand: Hand, palm_pos, palm_rot, linear, angular, tip_pos_palm, tip_rot_palm):
+    """World tip frames and ``J_k`` (Eq. 49-50) from the palm-frame finger blocks: linear, angular
+    (n, 3, dof), tip_pos_palm (n, 3) m, tip_rot_palm (n, 3, 3)."""
     dtype = tip_pos_palm.dtype
     palm_pos, palm_rot = jnp.asarray(palm_pos, dtype), jnp.asarray(palm_rot, dtype)
     tip_pos_world, tip_normal_world = _frames_to_world(hand, palm_pos, palm_rot, tip_pos_palm, tip_rot_palm)
@@ -520,7 +536,7 @@ def fingertip_frames_and_jacobian(hand: Hand, palm_pos, palm_rot, q, method: str
     eye = jnp.broadcast_to(jnp.eye(3, dtype=dtype), (n, 3, 3))
     top = jnp.concatenate([eye, -skew(lever), linear], axis=2)
     bottom = jnp.concatenate([jnp.zeros_like(eye), eye, angular], axis=2)
-    jacobian = jnp.concatenate([top, bottom], axis=1).reshape(6 * n, 6 + q.shape[0])
+    jacobian = jnp.concatenate([top, bottom], axis=1).reshape(6 * n, 6 + linear.shape[2])
     return tip_pos_world, tip_normal_world, jacobian
 
 
@@ -530,13 +546,12 @@ def link_points(hand: Hand, palm_pos, palm_rot, q):
     Point ``k`` lies on a geom of body ``hand.link_point_body[k]``; ``hand.link_point_is_tip[k]``
     tells whether that body is a fingertip (distal) body.
     """
-    data = forward(hand, q)
-    dtype = data.xpos.dtype
-    body = np.asarray(hand.link_point_body)
-    offsets = hand.link_point_offsets.astype(dtype)
-    points = data.xpos[body] + jnp.einsum("pij,pj->pi", data.xmat[body], offsets)
-    palm_pos, palm_rot = jnp.asarray(palm_pos, dtype), jnp.asarray(palm_rot, dtype)
-    return palm_pos + points @ palm_rot.T
+    return pose_link_points(hand, pose_hand(hand, palm_pos, palm_rot, q))
+
+
+def pose_link_points(hand: Hand, pose: HandPose):
+    """:func:`link_points` of a computed :class:`HandPose` (no second FK pass): world, (P, 3) m."""
+    return points_world(pose, hand.link_point_body, hand.link_point_offsets)
 
 
 # --------------------------------------------------------------------------------- description

@@ -168,12 +168,14 @@ def _object_side(hand, layout: ClearanceLayout, pose, object_points, link_cleara
 
 
 def clearance_rows(hand, points: BodyPoints, spheres: SelfCollisionSpheres, gpis: gp.GPIS, palm_pos, palm_rot, q,
-                   config: PlannerConfig, object_points=None) -> ClearanceRows:
+                   config: PlannerConfig, object_points=None, pose=None) -> ClearanceRows:
     """The link-object and link-link rows (module docstring) for ONE pose; zero rows when inactive.
     ``object_points`` (M, 3), world frame, m: the object's surface samples of the object-side
-    candidates (None or M = 0: link points alone)."""
+    candidates (None or M = 0: link points alone). ``pose``: the
+    :class:`hands.kinematics.HandPose` at (palm_pos, palm_rot, q) when the caller already has it
+    (the planning step: one forward-kinematics pass), else computed here."""
     layout = clearance_layout(hand, points, spheres)
-    pose = pose_hand(hand, palm_pos, palm_rot, q)
+    pose = pose_hand(hand, palm_pos, palm_rot, q) if pose is None else pose
     dtype = pose.palm_pos.dtype
     rows, targets = [], []
 

@@ -68,7 +68,8 @@ from gpis_jax.errors import OptionError
 from gpis_jax.precision import cast_floating, full_precision
 from gpis_jax.safe_math import angle_between, safe_norm
 from hands.collision import SelfCollisionSpheres, build_self_collision
-from hands.kinematics import BodyPoints, fingertip_frames, fingertip_mask, fingertip_frames_and_jacobian
+from hands.kinematics import (BodyPoints, fingertip_frames, fingertip_frames_and_jacobian, fingertip_mask, pose_fingertip_frames_and_jacobian,
+                              pose_hand)
 from hands.se3 import integrate_palm_pose, orthonormalize
 
 from . import attractors as att
@@ -264,8 +265,13 @@ class StepInfo(NamedTuple):
 def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
     """One planning step for ONE pose: returns ``(new_state, StepInfo of the state before)``."""
     hand, gpis = problem.hand, problem.gpis
-    tip_pos, tip_normal, hand_jac = fingertip_frames_and_jacobian(
-        hand, state.palm_pos, state.palm_rot, state.q, config.jacobian)
+    pose = None  # one forward-kinematics pass serves the fingertip task and the clearance rows
+    if config.jacobian == "geometric":
+        pose = pose_hand(hand, state.palm_pos, state.palm_rot, state.q)
+        tip_pos, tip_normal, hand_jac = pose_fingertip_frames_and_jacobian(hand, pose)
+    else:
+        tip_pos, tip_normal, hand_jac = fingertip_frames_and_jacobian(
+            hand, state.palm_pos, state.palm_rot, state.q, config.jacobian)
     surface = jax.vmap(lambda p: gp.surface_derivatives(gpis, p))(state.attractors)
     target_normal = -surface.normal
     deviation = task_deviation(tip_pos, tip_normal, state.attractors, target_normal)  # Eq. 16-17
@@ -286,7 +292,7 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
     rows = None
     if config.enabled("collision_gain") or config.enabled("self_collision_gain"):
         rows = clearance_rows(hand, problem.clearance_points, problem.spheres, gpis, state.palm_pos, state.palm_rot, state.q, config,
-                              problem.object_points)
+                              problem.object_points, pose=pose)
         if rows.object_violation.shape[0]:  # beyond the paper: the links must be clear too (clearance_tol)
             converged = converged & jnp.all(rows.object_violation < config.clearance_tol)
             residual = jnp.maximum(residual, jnp.max(rows.object_violation) / config.clearance_tol)

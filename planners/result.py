@@ -56,7 +56,7 @@ from gpis_jax import gpis as gp
 from gpis_jax.precision import full_precision
 from hands.collision import self_penetration_mujoco
 from hands.geom_depth import link_geoms, points_depth
-from hands.kinematics import fingertip_frames, link_points
+from hands.kinematics import pose_fingertip_frames, pose_hand, pose_link_points
 
 from .config import Config
 from .planner import CONVERGED, REASONS, Problem, PlannerState, bucket_rows
@@ -111,11 +111,12 @@ class GraspResult(NamedTuple):
 
 def _evaluate_one(problem: Problem, state: PlannerState):
     gpis, hand = problem.gpis, problem.hand
-    tips, _ = fingertip_frames(hand, state.palm_pos, state.palm_rot, state.q)
+    pose = pose_hand(hand, state.palm_pos, state.palm_rot, state.q)  # one FK pass: tips and link points
+    tips, _ = pose_fingertip_frames(hand, pose)
     tip_distance = jax.vmap(lambda p: gp.signed_distance(gpis, p))(tips)
     tip_normals = jax.vmap(lambda p: gp.surface(gpis, p)[1])(tips)
     variance, negative = jax.vmap(lambda p: gp.variance(gpis, p))(state.attractors)
-    points = link_points(hand, state.palm_pos, state.palm_rot, state.q)
+    points = pose_link_points(hand, pose)
     depth = jnp.max(-jax.vmap(lambda p: gp.signed_distance(gpis, p))(points))
     within = jnp.all((state.q >= hand.q_lower) & (state.q <= hand.q_upper))
     return tips, tip_distance, tip_normals, variance, negative, points, jnp.maximum(depth, 0.0), within

@@ -321,3 +321,33 @@ def test_non_finite_step_is_discarded_and_flagged(sphere_problem, sphere_grid):
     assert int(stepped.reason[1]) != NUMERICAL
     np.testing.assert_array_equal(np.asarray(stepped.palm_pos[0]), np.asarray(states.palm_pos[0]))
     assert np.all(np.isfinite(np.asarray(stepped.palm_pos))) and np.all(np.isfinite(np.asarray(stepped.q)))
+
+
+def test_a_planning_step_traces_forward_kinematics_once(sphere_problem, sphere_grid, monkeypatch):
+    """One MJX kinematics pass per step serves the fingertip task and the clearance rows (the step's
+    traced program, hence its compile time, carried a second whole pass before), and the rows built
+    from the step's pose equal those built from scratch (float64)."""
+    from mujoco import mjx
+
+    from hands.kinematics import pose_hand
+    from planners.clearance import clearance_rows
+
+    problem, _ = sphere_problem
+    config = dataclasses.replace(CONFIG, jacobian="geometric")
+    assert config.enabled("collision_gain") and config.enabled("self_collision_gain")
+    state = jax.tree_util.tree_map(lambda x: x[0], initial_states(problem, sphere_grid.palm_pos[:1], sphere_grid.palm_rot[:1], config))
+    state = state._replace(q=state.q + 0.3 * (problem.hand.q_upper - state.q))  # fingers closed: rows active
+    calls = []
+    kinematics = mjx.kinematics
+    monkeypatch.setattr(mjx, "kinematics", lambda *args: calls.append(1) or kinematics(*args))
+    jax.make_jaxpr(lambda s: plan_step(s, problem, config))(state)
+    assert len(calls) == 1
+    monkeypatch.undo()
+
+    args = (problem.hand, problem.clearance_points, problem.spheres, problem.gpis, state.palm_pos, state.palm_rot, state.q, config)
+    shared = jax.jit(lambda s: clearance_rows(*args[:4], s.palm_pos, s.palm_rot, s.q, config,
+                                              pose=pose_hand(problem.hand, s.palm_pos, s.palm_rot, s.q)))(state)
+    alone = jax.jit(lambda s: clearance_rows(*args[:4], s.palm_pos, s.palm_rot, s.q, config))(state)
+    assert np.any(np.asarray(alone.target) > 0)
+    for got, expected in zip(shared, alone):
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)

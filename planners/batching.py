@@ -14,11 +14,31 @@ per (object, initial palm pose), planned by :func:`plan_rows`:
   span batches), so a caller streams results out while the rest still plans.
 
 Results: a pose's plan does not depend on which batch or device it ran in except through float
-rounding (XLA vectorises other batch sizes differently); the planner can amplify that rounding on
-poses whose trajectories are sensitive (measured: float64, dora x teacan, 64 poses, 1 vs 4 forced
-CPU devices: 4 poses ended with another reason; on the sphere nothing changed to 1e-9). The
-rates agree within that noise; see tests/test_dataset.py and the README ("Many objects, many
-devices").
+rounding; the planner can amplify that rounding on poses whose trajectories are sensitive
+(measured: float64, dora x teacan, 64 poses, 1 vs 4 forced CPU devices: 4 poses ended with another
+reason; on the sphere nothing changed to 1e-9). The rates agree within that noise; see
+tests/test_dataset.py and the README ("Many objects, many devices"). Where the rounding comes from
+(measured on the 2-core CPU, jax 0.10, float32, 2026-12-24), so that bit-identical results across
+device counts would need more than fixing one call:
+
+- XLA's code for a row reduction depends on the batch size, not only on the row: the sum of 60
+  floats per row (a GPIS kernel row) rounds differently at 13 of 14 batch sizes from 1 to 100 rows
+  than in a batch of 128, a matrix-vector product with a shared operand at 9 of them, even arctan
+  (sin, cos, arccos, exp, sqrt, small batched matrix products, the batched Cholesky: the same bits
+  at every size);
+- so the loop itself does: the same 64 poses stepped 30 times in a batch of 64 and of 80-128 rows
+  differ in the last 8 rows of the 64 (bits only, at first), and in every row from 192 rows up;
+  moving them 16 or 64 rows down the batch changes nothing, 1 or 5 rows does;
+- a sharded loop (``shard_map``) of 16 rows per device gives the same bits on 2 and 4 devices, but
+  not the bits of a single-device loop of the same 16 rows, even with the same Cholesky
+  (multi-device CPU programs factorise without LAPACK, ``planners.ik.plain_cholesky``, which alone
+  changes every row's bits).
+
+Compaction re-packs the survivors into other batch sizes, and the devices split the rows into
+other sizes again, so pose-for-pose identity would need one fixed block shape for every run and
+the single-device run to go through the multi-device program (blocks stepped one after another:
+on a GPU, whose loop iteration costs about the same for 1,000 rows as for 1, that multiplies the
+planning time by the device count it is meant to divide).
 """
 
 from __future__ import annotations

@@ -146,6 +146,7 @@ class MeshDistance:
         vertices.setflags(write=False)
         faces.setflags(write=False)
         self._vertices, self._faces = vertices, faces
+        self._low, self._high = vertices.min(axis=0), vertices.max(axis=0)  # bounding box (depth)
         self._tree = igl.AABB()
         self._tree.init(vertices, faces)
         self._where = where
@@ -185,6 +186,20 @@ class MeshDistance:
         normals = np.where(np.linalg.norm(normals, axis=1, keepdims=True) > 0, normals, away)
         normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
         return np.where(inside, -distance, distance), nearest, normals
+
+    def depth(self, points) -> np.ndarray:
+        """``(N,)`` penetration depth in metres, ``max(-d, 0)`` of :meth:`__call__`: how deep each of
+        ``(N, 3)`` points lies inside (0 outside). Only points within the mesh's bounding box are
+        measured: outside the box every triangle lies on one side of a plane through the point, so
+        the winding number is at most 1/2 there (outside, depth 0), on open meshes too. Hand link
+        points around a grasped object are mostly outside it (the judge's penetration)."""
+        p = _query_points(points, self._where)
+        boxed = np.flatnonzero(np.all((p >= self._low) & (p <= self._high), axis=1))
+        depth = np.zeros(len(p))
+        if len(boxed):
+            q = p[boxed]
+            depth[boxed] = np.where(self._inside(q), self._unsigned(q), 0.0)
+        return depth
 
     def _nearest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(distance (N,), closest triangle index (N,), closest point (N, 3))`` of the AABB tree."""

@@ -109,7 +109,11 @@ class GraspResult(NamedTuple):
     attempt_planned: np.ndarray
 
 
-def _evaluate_one(problem: Problem, state: PlannerState):
+def _evaluate_one(problem: Problem, state: PlannerState, gpis_depth: bool):
+    """What the judge needs of ONE state: tips, their GPIS distance and normals, the attractors'
+    variance, the link points, the deepest link point by the GPIS (only when ``gpis_depth``: a mesh
+    object's penetration is judged on the mesh, and the GPIS at every link point of every row was
+    most of the judge's time, 26 of 36 s for 2,048 Allegro rows on the 2-core CPU) and the limits."""
     gpis, hand = problem.gpis, problem.hand
     pose = pose_hand(hand, state.palm_pos, state.palm_rot, state.q)  # one FK pass: tips and link points
     tips, _ = pose_fingertip_frames(hand, pose)
@@ -117,9 +121,11 @@ def _evaluate_one(problem: Problem, state: PlannerState):
     tip_normals = jax.vmap(lambda p: gp.surface(gpis, p)[1])(tips)
     variance, negative = jax.vmap(lambda p: gp.variance(gpis, p))(state.attractors)
     points = pose_link_points(hand, pose)
-    depth = jnp.max(-jax.vmap(lambda p: gp.signed_distance(gpis, p))(points))
+    depth = jnp.zeros((), points.dtype)
+    if gpis_depth:
+        depth = jnp.maximum(jnp.max(-jax.vmap(lambda p: gp.signed_distance(gpis, p))(points)), 0.0)
     within = jnp.all((state.q >= hand.q_lower) & (state.q <= hand.q_upper))
-    return tips, tip_distance, tip_normals, variance, negative, points, jnp.maximum(depth, 0.0), within
+    return tips, tip_distance, tip_normals, variance, negative, points, depth, within
 
 
 def _pad_rows(tree, rows: int):
@@ -131,7 +137,8 @@ def _pad_rows(tree, rows: int):
     return jax.tree_util.tree_map(pad, tree)
 
 
-_evaluate = jax.jit(lambda problem, states: jax.vmap(lambda s: _evaluate_one(problem, s))(states))
+_evaluate = jax.jit(lambda problem, states, gpis_depth: jax.vmap(lambda s: _evaluate_one(problem, s, gpis_depth))(states),
+                    static_argnums=2)
 
 
 def torque_scale(surface_points, centre) -> float:
@@ -164,10 +171,10 @@ def summarize(problem: Problem, states: PlannerState, config: Config = Config(),
     rows = max(bucket_rows(count), MIN_JUDGED_ROWS)  # batch sizes vary (attempt rounds): compile per bucket only
     padded = _pad_rows(states, rows)
     tips, tip_distance, tip_normals, variance, negative, points, gpis_depth, within = jax.tree_util.tree_map(
-        lambda leaf: np.asarray(leaf)[:count], _evaluate(problem, padded))
+        lambda leaf: np.asarray(leaf)[:count], _evaluate(problem, padded, mesh_distance is None))
     states = jax.tree_util.tree_map(np.asarray, states)
     if mesh_distance is not None:
-        penetration = np.maximum(-mesh_distance(points.reshape(-1, 3)).reshape(points.shape[:2]).min(axis=1), 0.0)
+        penetration = mesh_distance.depth(points.reshape(-1, 3)).reshape(points.shape[:2]).max(axis=1)
         # contacts judged on the real surface: the GPIS zero level can have sheets centimetres off it
         contact_distance, _, mesh_normals = mesh_distance.closest(tips.reshape(-1, 3))
         contact_distance = contact_distance.reshape(tips.shape[:2])

@@ -197,6 +197,25 @@ def test_winding_number_matches_exact_on_open_mesh():
     np.testing.assert_array_equal(distance(points) < 0, exact > 0.5)
 
 
+@pytest.mark.parametrize("which", ["closed", "open", "teacan"])
+def test_depth_is_the_negative_part_of_the_signed_distance(which, builtin_distances):
+    """``depth`` skips points outside the bounding box (there the winding number is at most 1/2);
+    it must equal ``max(-d, 0)`` of the full query everywhere, points around and inside included."""
+    if which == "teacan":
+        mesh, distance = builtin_distances["teacan"]
+    else:
+        mesh = trimesh.creation.box(extents=BOX_EXTENTS) if which == "closed" else _open_box()
+        distance = MeshDistance(mesh)
+    rng = np.random.default_rng(11)
+    low, high = mesh.bounds
+    centre, half = (low + high) / 2, (high - low) / 2
+    points = centre + rng.uniform(-1.6, 1.6, size=(4000, 3)) * half
+    expected = np.maximum(-distance(points), 0.0)
+    assert np.sum(expected > 0) > 200 and np.sum(np.any(np.abs(points - centre) > half, axis=1)) > 1000
+    np.testing.assert_array_equal(distance.depth(points), expected)
+    assert distance.depth(np.zeros((0, 3))).shape == (0,)
+
+
 def test_inward_wound_watertight_mesh_is_rejected():
     mesh = trimesh.creation.box(extents=BOX_EXTENTS)
     mesh.invert()

@@ -195,10 +195,9 @@ class MeshDistance:
         points around a grasped object are mostly outside it (the judge's penetration)."""
         p = _query_points(points, self._where)
         boxed = np.flatnonzero(np.all((p >= self._low) & (p <= self._high), axis=1))
+        inside = boxed[self._inside(p[boxed])]
         depth = np.zeros(len(p))
-        if len(boxed):
-            q = p[boxed]
-            depth[boxed] = np.where(self._inside(q), self._unsigned(q), 0.0)
+        depth[inside] = self._unsigned(p[inside])
         return depth
 
     def _nearest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

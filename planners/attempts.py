@@ -5,16 +5,19 @@ Every grid point has ``attempts`` starts (:func:`planners.grid.attempt_starts`, 
 
 - ``retry = "all"``: every attempt of every point, in one batch of ``A * B`` rows;
 - ``retry = "failed"``: rounds. Round k plans attempt k of the points none of whose attempts
-  0..k-1 gave a feasible grasp (judged in full, :func:`planners.result.summarize`, between rounds),
-  so a point stops at its first feasible attempt;
+  0..k-1 gave a grasp of the kind ``[grid] keep`` prefers (judged in full,
+  :func:`planners.result.summarize`, between rounds): with ``keep = "converged"`` a feasible grasp
+  whose plan converged, with ``keep = "quality"`` a feasible one; so a point stops at its first such
+  attempt;
 - ``retry = "auto"`` (default): ``"failed"`` on a CPU, ``"all"`` on a GPU/TPU.
 
 Both give the same feasible set: the attempts of a point are independent plans, and a point is
 feasible when any of its attempts is, so skipping the attempts after a feasible one changes no
 point's feasibility (up to float rounding: rows planned in other batches are vectorised
-differently, ``planners.batching``). What differs is which grasp is kept and the time:
-``"all"`` keeps the feasible attempt of the largest epsilon (:func:`planners.result.best_attempts`),
-``"failed"`` the first feasible one, so its mean epsilon can be a little lower; ``"failed"`` plans
+differently, ``planners.batching``), and a point whose attempts include one of the preferred kind
+keeps one of that kind either way. What differs is which grasp is kept and the time:
+``"all"`` keeps the preferred attempt of the largest epsilon (:func:`planners.result.best_attempts`),
+``"failed"`` the first preferred one, so its mean epsilon can be a little lower; ``"failed"`` plans
 fewer rows (only the points still without a grasp: measured in the README) but runs ``A`` loops one
 after the other. On a CPU the time grows with the rows stepped, so fewer rows pay; a GPU loop
 iteration costs about the same for 400 rows as for 4,000 (``planners.planner.compaction_floor``),
@@ -118,9 +121,12 @@ def plan_attempts(problems: list[Problem], starts: list[PalmGrid], points: list[
             result = judge(k, states)
             tables[k].store(ids[k], result)
             rows_of[k] += len(ids[k])
-            feasible = np.zeros(points[k], bool)
-            np.logical_or.at(feasible, ids[k] % points[k], np.asarray(result.feasible, bool))
-            pending[k] &= ~feasible
+            kept_first = np.asarray(result.feasible, bool)  # the kind of grasp best_attempts keeps first
+            if config.grid.keep == "converged":
+                kept_first = kept_first & np.asarray(result.converged, bool)
+            found = np.zeros(points[k], bool)
+            np.logical_or.at(found, ids[k] % points[k], kept_first)
+            pending[k] &= ~found
             if on_object is not None and (last or not pending[k].any()):
                 so_far = {key: timing[key] + batch_timing[key] for key in ("compile_s", "run_s", "iterations")}
                 on_object(k, tables[k].result(), tables[k].planned.copy(), dict(so_far, rows=int(rows_of[k])))

@@ -139,6 +139,7 @@ class EvaluationConfig:
 
 
 RETRY_MODES = ("auto", "all", "failed")  # [grid] retry (planners/attempts.py)
+KEEP_RULES = ("converged", "quality")  # [grid] keep (planners/result.py, best_attempts)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,13 +152,15 @@ class GridConfig:
     roll: float = 0.0  # extra rotation of the palm about its approach axis (rad)
     standoff_margin: float = 0.0  # added to the reach rule's palm distance (m)
     attempts: int = 16  # starts per grid point, the palm turned about its approach axis in 360/attempts deg steps, spread-first order (planners/grid.py); the best grasp is kept (1: the paper)
-    retry: str = "auto"  # which attempts plan: "all" (every attempt of every point, one batch), "failed" (attempt k only where attempts 0..k-1 found no feasible grasp; rounds), "auto" ("failed" on a CPU, "all" on a GPU/TPU); planners/attempts.py
+    retry: str = "auto"  # which attempts plan: "all" (every attempt of every point, one batch), "failed" (attempt k only where attempts 0..k-1 found no grasp of the kind kept first; rounds), "auto" ("failed" on a CPU, "all" on a GPU/TPU); planners/attempts.py
+    keep: str = "converged"  # which attempt's grasp a point keeps: "converged" (a feasible grasp whose plan converged, of the largest epsilon; else a feasible one of the largest epsilon) or "quality" (the feasible grasp of the largest epsilon); planners/result.py
 
     def validate(self, section: str = "grid") -> None:
         require(self.num_azimuth >= 1 and self.num_polar >= 1, section, "num_azimuth and num_polar must be >= 1")
         require(self.up in ("polar", "narrow"), section, f"up must be 'polar' or 'narrow', got {self.up!r}")
         require(self.attempts >= 1, section, f"attempts must be >= 1, got {self.attempts}")
         require(self.retry in RETRY_MODES, section, f"retry must be 'auto', 'all' or 'failed', got {self.retry!r}")
+        require(self.keep in KEEP_RULES, section, f"keep must be 'converged' or 'quality', got {self.keep!r}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -26,8 +26,13 @@ Levels (each a per-pose flag of the FINAL configuration; ``[evaluation]`` holds 
   test, not a property a grasp needs, so the baseline and the planner are judged alike.
 
 Attempts (``[grid] attempts``, :func:`planners.grid.attempt_starts`): when the planner started
-several times from each grid point, :func:`best_attempts` keeps one grasp per point: the feasible
-attempt of the largest epsilon; else the first converged one; else the first. So a point counts as
+several times from each grid point, :func:`best_attempts` keeps one grasp per point: with ``[grid]
+keep = "converged"`` (default) the feasible attempt of the largest epsilon among those whose plan also
+converged, else among the feasible ones (``keep = "quality"``: among the feasible ones alone); else
+the first converged one; else the first. Why prefer converged: an unconverged feasible plan stopped
+with a fingertip normal up to tens of degrees off the surface's, its pad tilted into the object
+(measured, LEAP x teacan, 64 poses, CPU: median penetration 2.1 mm for feasible unconverged grasps
+against 0.57 mm for feasible converged ones). So a point counts as
 feasible (or converged) when any of its attempts is; ``attempt`` records which was kept,
 ``attempt_feasible`` every attempt's flag and ``attempt_planned`` which attempts ran at all (with
 ``[grid] retry = "failed"`` an attempt runs only where the earlier ones found no feasible grasp:
@@ -58,7 +63,7 @@ from hands.collision import self_penetration_mujoco
 from hands.geom_depth import link_geoms, points_depth
 from hands.kinematics import pose_fingertip_frames, pose_hand, pose_link_points
 
-from .config import Config
+from .config import KEEP_RULES, Config
 from .planner import CONVERGED, REASONS, Problem, PlannerState, bucket_rows
 from .grid import attempt_rows
 from .quality import epsilon_batch
@@ -212,11 +217,13 @@ def summarize(problem: Problem, states: PlannerState, config: Config = Config(),
     )
 
 
-def best_attempts(result: GraspResult, attempts: int, planned=None) -> GraspResult:
+def best_attempts(result: GraspResult, attempts: int, planned=None, keep: str = "converged") -> GraspResult:
     """One grasp per grid point from a result of ``attempts`` starts per point, attempt-major
-    (row ``k * B + i``: attempt k of point i; :func:`planners.grid.attempt_rows`): per point the
-    feasible attempt of the largest quality, else the first converged attempt, else attempt 0
-    (module docstring). ``planned`` (A*B,) bool: the rows that were planned (None: all); the others
+    (row ``k * B + i``: attempt k of point i; :func:`planners.grid.attempt_rows`): per point, with
+    ``keep = "converged"`` (``[grid] keep``), the feasible and converged attempt of the largest
+    quality, else the feasible attempt of the largest quality; with ``keep = "quality"`` the feasible
+    attempt of the largest quality; else (both) the first converged attempt, else attempt 0 (module
+    docstring). ``planned`` (A*B,) bool: the rows that were planned (None: all); the others
     hold placeholders and are never kept (attempt 0 of every point must be planned). Returns a
     :class:`GraspResult` of B rows."""
     rows = len(result.feasible)
@@ -232,7 +239,13 @@ def best_attempts(result: GraspResult, attempts: int, planned=None) -> GraspResu
     if not ran[0].all():
         raise ValueError("best_attempts: attempt 0 of every grid point must be planned")
     feasible, converged, quality = by_point(result.feasible) & ran, by_point(result.converged) & ran, by_point(result.quality)
-    rank = np.where(feasible, 2.0 + quality, np.where(converged, 1.0, np.where(ran, 0.0, -1.0)))  # feasible > converged > neither > not planned
+    if keep not in KEEP_RULES:
+        raise ValueError(f"best_attempts: keep {keep!r} unknown; rules: {', '.join(KEEP_RULES)}")
+    # tiers: (feasible and converged, with keep = "converged") > feasible > converged > neither > not planned;
+    # within a feasible tier the larger quality (scaled into [0, 1) so it never crosses a tier)
+    tier = np.where(feasible, 2 + (converged & (keep == "converged")), np.where(converged, 1, np.where(ran, 0, -1)))
+    within = np.where(feasible, np.clip(quality, 0.0, None), 0.0)
+    rank = tier + within / (1.0 + within.max(initial=0.0))
     attempt = np.argmax(rank, axis=0)  # the first of equal ranks: attempt 0 when none is feasible or converged
     chosen = attempt_rows(attempt, points)
     kept = result._replace(attempt=attempt.astype(np.int32), attempt_feasible=feasible.T, attempt_planned=ran.T)

@@ -141,7 +141,7 @@ def finish_sweep(prepared: Prepared, result: GraspResult, timing: dict, config: 
     problem, source, grid = prepared.problem, prepared.source, prepared.grid
     rows, points = int(np.shape(result.feasible)[0]), len(grid.palm_pos)
     attempts = rows // points
-    result = best_attempts(result, attempts, planned)
+    result = best_attempts(result, attempts, planned, config.grid.keep)
     if attempts > 1:
         grid = grid._replace(palm_rot=prepared.starts.palm_rot[attempt_rows(result.attempt, points)])
     timing = dict(timing, wall_s_total=time.perf_counter() - prepared.started)

@@ -34,9 +34,10 @@ def test_a_bad_retry_mode_is_a_config_error():
         config_from_dict({"grid": {"retry": "first"}})
 
 
-def _fake_run(monkeypatch, feasible_rows, points, attempts, retry):
+def _fake_run(monkeypatch, feasible_rows, points, attempts, retry, converged_rows=None, keep="converged"):
     """plan_attempts with the planner replaced by a stand-in: a start's "state" is its row id, and
-    ``feasible_rows[k]`` (A*B bools) says which rows of object k the judge finds feasible."""
+    ``feasible_rows[k]`` (A*B bools) says which rows of object k the judge finds feasible
+    (``converged_rows[k]`` which converged; default: the feasible ones)."""
     calls, seen = [], []
 
     def fake_plan_rows(problems, rows, config, *, on_object, progress, pad_to_bucket, **_):
@@ -50,10 +51,11 @@ def _fake_run(monkeypatch, feasible_rows, points, attempts, retry):
 
     def judge(k, states):
         flags = np.asarray(feasible_rows[k])[states.row]
-        return made_result(flags, flags, np.where(flags, 0.1, 0.0))
+        converged = flags if converged_rows is None else np.asarray(converged_rows[k])[states.row]
+        return made_result(flags, converged, np.where(flags, 0.1, 0.0))
 
     monkeypatch.setattr(attempts_module, "plan_rows", fake_plan_rows)
-    config = Config().replace(grid=dataclasses.replace(Config().grid, attempts=attempts))
+    config = Config().replace(grid=dataclasses.replace(Config().grid, attempts=attempts, keep=keep))
     starts = [SimpleNamespace(palm_pos=np.zeros((attempts * b, 3)), palm_rot=np.zeros((attempts * b, 3, 3))) for b in points]
     out, timing = attempts_module.plan_attempts(
         [f"object {k}" for k in range(len(points))], starts, points, judge, config, retry=retry,
@@ -80,6 +82,25 @@ def test_failed_rounds_replan_only_points_without_a_feasible_attempt(monkeypatch
     kept = best_attempts(out[1][0], 3, out[1][1])
     np.testing.assert_array_equal(kept.attempt, [1, 2, 0])
     np.testing.assert_array_equal(kept.feasible, [True, True, False])
+
+
+@pytest.mark.parametrize("keep", ["converged", "quality"])
+def test_failed_rounds_go_on_past_an_unconverged_feasible_attempt_when_converged_ones_are_kept(monkeypatch, keep):
+    # one object, 2 points, 3 attempts: point 0 feasible but unconverged at attempt 0, feasible and
+    # converged at attempt 1; point 1 feasible and converged at attempt 0
+    feasible = [[True, True, True, False, False, False]]
+    converged = [[False, True, True, False, False, False]]
+    calls, _, out, _ = _fake_run(monkeypatch, feasible, [2], 3, "failed", converged, keep)
+    kept = best_attempts(out[0][0], 3, out[0][1], keep)
+    if keep == "converged":  # point 0 plans attempt 1 (and then stops): its kept grasp converged
+        assert len(calls) == 2
+        np.testing.assert_array_equal(calls[1]["rows"], [2])
+        np.testing.assert_array_equal(kept.attempt, [1, 0])
+        np.testing.assert_array_equal(kept.converged, [True, True])
+    else:  # both points are done after attempt 0
+        assert len(calls) == 1
+        np.testing.assert_array_equal(kept.attempt, [0, 0])
+    np.testing.assert_array_equal(kept.feasible, [True, True])
 
 
 def test_all_plans_every_attempt_in_one_round(monkeypatch):

@@ -13,7 +13,7 @@ from gpis_jax.pipeline import fit_object
 from hands.kinematics import load_hand, points_and_jacobian
 from planners import attractors as att
 from planners.clearance import clearance_points, clearance_rows
-from planners.config import Config, GridConfig, PlannerConfig, apply_overrides, load_config, shipped_config
+from planners.config import Config, ConfigError, GridConfig, PlannerConfig, apply_overrides, config_from_dict, load_config, shipped_config
 from planners.grid import palm_grid
 from planners.planner import CONVERGED, initial_states, make_problem, plan_step
 from planners.quality import epsilon_batch
@@ -267,9 +267,13 @@ def test_levels_are_consistent_on_a_small_sweep(config_name):
     assert summary["timing"]["rows_planned"] == planned.sum() == sum(summary["points_planned_by_attempt"])
     assert np.all(planned[np.arange(9), result.attempt]), "the kept attempt ran"
     assert not np.any(result.attempt_feasible & ~planned), "an attempt that did not run is not feasible"
-    if summary["timing"]["retry"] == "failed":  # attempt k runs only where attempts 0..k-1 found nothing
+    if summary["timing"]["retry"] == "failed":  # attempt k runs where attempts 0..k-1 found no feasible converged grasp
         earlier = np.logical_or.accumulate(result.attempt_feasible, axis=1)[:, :-1]
-        np.testing.assert_array_equal(planned[:, 1:], ~earlier)
+        assert np.all(planned[:, 1:] | earlier), "a point without a feasible attempt yet plans the next one"
+        after = np.arange(attempts)[None, :] > result.attempt[:, None]
+        done = result.feasible & result.converged  # keep = "converged": found, so no later attempt ran
+        assert not np.any(planned[done] & after[done])
+        assert config.grid.keep == "converged"
     assert summary["feasible_rate_within_attempts"][-1] == pytest.approx(summary["feasible_rate"])
 
 
@@ -293,6 +297,26 @@ def test_best_attempt_is_the_feasible_one_of_largest_quality_else_the_first_conv
     assert best_attempts(made_result(feasible, converged, quality), 1).palm_pos.shape == (8, 3)  # one attempt: as is
     with pytest.raises(ValueError, match="3 attempts"):
         best_attempts(made_result(feasible, converged, quality), 3)
+
+
+def test_the_converged_rule_prefers_a_converged_feasible_attempt_to_a_better_unconverged_one():
+    # 3 attempts x 3 points. Point 0: attempt 0 feasible unconverged (0.3), attempt 1 feasible converged
+    # (0.1), attempt 2 feasible converged (0.2); point 1: feasible unconverged only (0.05 and 0.07);
+    # point 2: none feasible, attempt 2 converged
+    feasible = [True, True, False, True, True, False, True, False, False]
+    converged = [False, False, False, True, False, False, True, False, True]
+    quality = [0.3, 0.05, 0.0, 0.1, 0.07, 0.0, 0.2, 0.0, 0.0]
+    by_converged = best_attempts(made_result(feasible, converged, quality), 3, keep="converged")
+    np.testing.assert_array_equal(by_converged.attempt, [2, 1, 2])
+    np.testing.assert_array_equal(by_converged.converged, [True, False, True])
+    by_quality = best_attempts(made_result(feasible, converged, quality), 3, keep="quality")
+    np.testing.assert_array_equal(by_quality.attempt, [0, 1, 2])
+    np.testing.assert_array_equal(by_quality.feasible, by_converged.feasible)  # the same feasible set
+    np.testing.assert_array_equal(by_quality.quality, [0.3, 0.07, 0.0])
+    with pytest.raises(ValueError, match="rules: converged, quality"):
+        best_attempts(made_result(feasible, converged, quality), 3, keep="best")
+    with pytest.raises(ConfigError, match="keep must be 'converged' or 'quality'"):
+        config_from_dict({"grid": {"keep": "best"}})
 
 
 def test_an_attempt_that_did_not_plan_is_never_kept():

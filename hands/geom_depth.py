@@ -31,7 +31,7 @@ import numpy as np
 from gpis_jax.safe_math import safe_norm, safe_normalize
 
 from .collision import colliding_link_geoms
-from .kinematics import Hand, fingertip_mask, forward
+from .kinematics import Hand, HandPose, fingertip_mask, pose_hand
 
 _CHECKED = (mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_SPHERE,
             mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_ELLIPSOID)
@@ -113,7 +113,14 @@ def points_depth(hand: Hand, geoms: LinkGeoms, palm_pos, palm_rot, q, points):
     ``geoms`` with the hand at (palm_pos, palm_rot, q) (module docstring); 0 without geoms."""
     if not geoms.geom:
         return jnp.zeros((), jnp.asarray(points).dtype)
-    data = forward(hand, q)
-    palm_pos = jnp.asarray(palm_pos, data.geom_xpos.dtype)
-    points_palm = (jnp.asarray(points, palm_pos.dtype) - palm_pos) @ jnp.asarray(palm_rot, palm_pos.dtype)
-    return jnp.maximum(-jnp.min(geom_clearance(geoms, data, points_palm).distance), 0.0)
+    return pose_points_depth(geoms, pose_hand(hand, palm_pos, palm_rot, q), points)
+
+
+def pose_points_depth(geoms: LinkGeoms, pose: HandPose, points):
+    """:func:`points_depth` with the hand's forward kinematics already done (``pose``, e.g. shared
+    with the judge's fingertips and link points: one FK pass)."""
+    if not geoms.geom:
+        return jnp.zeros((), jnp.asarray(points).dtype)
+    dtype = pose.data.geom_xpos.dtype
+    points_palm = (jnp.asarray(points, dtype) - pose.palm_pos) @ pose.palm_rot
+    return jnp.maximum(-jnp.min(geom_clearance(geoms, pose.data, points_palm).distance), 0.0)

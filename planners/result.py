@@ -60,7 +60,7 @@ import numpy as np
 from gpis_jax import gpis as gp
 from gpis_jax.precision import full_precision
 from hands.collision import self_penetration_mujoco
-from hands.geom_depth import link_geoms, points_depth
+from hands.geom_depth import link_geoms, pose_points_depth
 from hands.kinematics import pose_fingertip_frames, pose_hand, pose_link_points
 
 from .config import KEEP_RULES, Config
@@ -114,13 +114,14 @@ class GraspResult(NamedTuple):
     attempt_planned: np.ndarray
 
 
-def _evaluate_one(problem: Problem, state: PlannerState, gpis_depth: bool):
+def _evaluate_one(problem: Problem, state: PlannerState, gpis_depth: bool, object_points=None):
     """What the judge needs of ONE state: tips, their GPIS distance and normals, the attractors'
     variance, the link points, the deepest link point by the GPIS (only when ``gpis_depth``: a mesh
     object's penetration is judged on the mesh, and the GPIS at every link point of every row was
-    most of the judge's time, 26 of 36 s for 2,048 Allegro rows on the 2-core CPU) and the limits."""
+    most of the judge's time, 26 of 36 s for 2,048 Allegro rows on the 2-core CPU), the limits, and
+    the deepest of ``object_points`` (M, 3) inside a non-tip link geom (0 when None)."""
     gpis, hand = problem.gpis, problem.hand
-    pose = pose_hand(hand, state.palm_pos, state.palm_rot, state.q)  # one FK pass: tips and link points
+    pose = pose_hand(hand, state.palm_pos, state.palm_rot, state.q)  # one FK pass: tips, link points, geoms
     tips, _ = pose_fingertip_frames(hand, pose)
     tip_distance = jax.vmap(lambda p: gp.signed_distance(gpis, p))(tips)
     tip_normals = jax.vmap(lambda p: gp.surface(gpis, p)[1])(tips)
@@ -130,7 +131,10 @@ def _evaluate_one(problem: Problem, state: PlannerState, gpis_depth: bool):
     if gpis_depth:
         depth = jnp.maximum(jnp.max(-jax.vmap(lambda p: gp.signed_distance(gpis, p))(points)), 0.0)
     within = jnp.all((state.q >= hand.q_lower) & (state.q <= hand.q_upper))
-    return tips, tip_distance, tip_normals, variance, negative, points, depth, within
+    object_depth = jnp.zeros((), points.dtype)
+    if object_points is not None:
+        object_depth = pose_points_depth(link_geoms(hand), pose, object_points)
+    return tips, tip_distance, tip_normals, variance, negative, points, depth, within, object_depth
 
 
 def _pad_rows(tree, rows: int):
@@ -142,21 +146,13 @@ def _pad_rows(tree, rows: int):
     return jax.tree_util.tree_map(pad, tree)
 
 
-_evaluate = jax.jit(lambda problem, states, gpis_depth: jax.vmap(lambda s: _evaluate_one(problem, s, gpis_depth))(states),
-                    static_argnums=2)
+_evaluate = jax.jit(lambda problem, states, gpis_depth, object_points: jax.vmap(
+    lambda s: _evaluate_one(problem, s, gpis_depth, object_points))(states), static_argnums=2)
 
 
 def torque_scale(surface_points, centre) -> float:
     """The quality's torque scale L (m): the object's radius, the largest centre-to-sample distance."""
     return float(np.max(np.linalg.norm(np.asarray(surface_points) - np.asarray(centre), axis=1)))
-
-
-def _object_depth_rows(hand, states, points):
-    geoms = link_geoms(hand)
-    return jax.vmap(lambda s: points_depth(hand, geoms, s.palm_pos, s.palm_rot, s.q, points))(states)
-
-
-_object_depth = jax.jit(_object_depth_rows)
 
 
 @full_precision
@@ -175,8 +171,10 @@ def summarize(problem: Problem, states: PlannerState, config: Config = Config(),
     count = int(np.shape(states.done)[0])
     rows = max(bucket_rows(count), MIN_JUDGED_ROWS)  # batch sizes vary (attempt rounds): compile per bucket only
     padded = _pad_rows(states, rows)
-    tips, tip_distance, tip_normals, variance, negative, points, gpis_depth, within = jax.tree_util.tree_map(
-        lambda leaf: np.asarray(leaf)[:count], _evaluate(problem, padded, mesh_distance is None))
+    if object_points is not None:
+        object_points = jnp.asarray(object_points, np.asarray(padded.palm_pos).dtype)
+    tips, tip_distance, tip_normals, variance, negative, points, gpis_depth, within, object_depth = jax.tree_util.tree_map(
+        lambda leaf: np.asarray(leaf)[:count], _evaluate(problem, padded, mesh_distance is None, object_points))
     states = jax.tree_util.tree_map(np.asarray, states)
     if mesh_distance is not None:
         penetration = mesh_distance.depth(points.reshape(-1, 3)).reshape(points.shape[:2]).max(axis=1)
@@ -188,8 +186,6 @@ def summarize(problem: Problem, states: PlannerState, config: Config = Config(),
         penetration = gpis_depth
         contact_distance, judged_normals = tip_distance, tip_normals
     if object_points is not None:
-        points_dtype = np.asarray(padded.palm_pos).dtype
-        object_depth = np.asarray(_object_depth(problem.hand, padded, jnp.asarray(object_points, points_dtype)))[:count]
         penetration = np.maximum(penetration, object_depth)
     self_penetration, _ = self_penetration_mujoco(problem.hand, states.q)
     tol = config.evaluation.penetration_tol

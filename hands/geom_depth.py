@@ -90,22 +90,32 @@ class GeomClearance(NamedTuple):
 
 def geom_clearance(geoms: LinkGeoms, data, points_palm) -> GeomClearance:
     """:class:`GeomClearance` of ``points_palm`` (M, 3), PALM frame (m), against ``geoms`` placed by
-    the MJX kinematics ``data`` of the hand (:func:`hands.kinematics.forward`, palm frame)."""
-    distances, picks, directions = [], [], []
-    for k, g in enumerate(geoms.geom):
-        size = jnp.asarray(geoms.size[k], points_palm.dtype)
-        rot = data.geom_xmat[g]
-        local = (points_palm - data.geom_xpos[g]) @ rot  # geom frame: x_local = R^T (x - c)
-        distance = geom_signed_distance(geoms.kind[k], size, local)
-        pick = jnp.argmin(distance)
-        gradient = jax.grad(lambda x, kind=geoms.kind[k], size=size: geom_signed_distance(kind, size, x[None])[0])(local[pick])
-        distances.append(distance[pick])
-        picks.append(pick)
-        directions.append(safe_normalize(rot @ gradient))  # unit also at ties (box edges, on an axis)
-    if not distances:
-        dtype = points_palm.dtype
+    the MJX kinematics ``data`` of the hand (:func:`hands.kinematics.forward`, palm frame).
+
+    The geoms of one MuJoCo type are measured together (``vmap`` over them: one traced distance
+    function per type, not per geom, which keeps the planning step's program small), then put back in
+    ``geoms`` order."""
+    dtype = points_palm.dtype
+    if not geoms.geom:
         return GeomClearance(jnp.zeros((0,), dtype), jnp.zeros((0,), jnp.int32), jnp.zeros((0, 3), dtype))
-    return GeomClearance(jnp.stack(distances), jnp.stack(picks), jnp.stack(directions))
+    kinds = np.asarray(geoms.kind)
+    parts, order = [], []
+    for kind in sorted(set(geoms.kind)):
+        members = np.flatnonzero(kinds == kind)
+        ids = np.asarray(geoms.geom)[members]
+        sizes = jnp.asarray(geoms.size[members], dtype)
+        rots = data.geom_xmat[ids]  # (Gk, 3, 3)
+        local = jnp.einsum("gmi,gij->gmj", points_palm[None] - data.geom_xpos[ids][:, None, :], rots)  # x_local = R^T (x - c)
+        distance = jax.vmap(lambda size, x, kind=kind: geom_signed_distance(kind, size, x))(sizes, local)  # (Gk, M)
+        pick = jnp.argmin(distance, axis=1)
+        nearest = jnp.take_along_axis(local, pick[:, None, None], axis=1)[:, 0]  # (Gk, 3)
+        gradient = jax.vmap(jax.grad(lambda x, size, kind=kind: geom_signed_distance(kind, size, x[None])[0]))(nearest, sizes)
+        direction = safe_normalize(jnp.einsum("gij,gj->gi", rots, gradient))  # unit also at ties (box edges, on an axis)
+        parts.append((jnp.take_along_axis(distance, pick[:, None], axis=1)[:, 0], pick, direction))
+        order.append(members)
+    back = np.argsort(np.concatenate(order))  # from kind-grouped rows back to geoms order
+    distance, pick, direction = (jnp.concatenate([part[k] for part in parts])[back] for k in range(3))
+    return GeomClearance(distance, pick, direction)
 
 
 def points_depth(hand: Hand, geoms: LinkGeoms, palm_pos, palm_rot, q, points):

@@ -87,3 +87,30 @@ def test_geom_clearance_picks_the_nearest_point_and_its_escape_direction(kind, s
     assert np.linalg.norm(numeric) == pytest.approx(1.0, abs=1e-6)
     at_centre = geom_clearance(geoms, Placed, Placed.geom_xpos)
     assert np.all(np.isfinite(np.asarray(at_centre.direction_palm)))
+
+
+def test_geom_clearance_of_mixed_kinds_equals_each_geom_alone():
+    """geom_clearance measures the geoms of one kind together and puts them back in order: each geom's
+    distance, nearest point and outward direction equal those measured for it alone (float64)."""
+    from types import SimpleNamespace
+
+    from hands.geom_depth import LinkGeoms, geom_clearance
+
+    rng = np.random.default_rng(3)
+    kinds = (G.mjGEOM_CAPSULE, G.mjGEOM_BOX, G.mjGEOM_SPHERE, G.mjGEOM_BOX, G.mjGEOM_ELLIPSOID, G.mjGEOM_CYLINDER,
+             G.mjGEOM_CAPSULE)
+    geoms = LinkGeoms(tuple(range(len(kinds))), tuple(int(k) for k in kinds), rng.uniform(0.01, 0.04, (len(kinds), 3)))
+    rotations = np.stack([np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in kinds])
+    data = SimpleNamespace(geom_xpos=jnp.asarray(rng.uniform(-0.05, 0.05, (len(kinds), 3))),
+                           geom_xmat=jnp.asarray(rotations))
+    points = jnp.asarray(rng.uniform(-0.08, 0.08, (200, 3)))
+    together = geom_clearance(geoms, data, points)
+    for k, kind in enumerate(kinds):
+        alone = geom_clearance(LinkGeoms((k,), (int(kind),), geoms.size[k:k + 1]), data, points)
+        np.testing.assert_allclose(np.asarray(together.distance[k]), np.asarray(alone.distance[0]), atol=1e-12)
+        assert int(together.point[k]) == int(alone.point[0])
+        np.testing.assert_allclose(np.asarray(together.direction_palm[k]), np.asarray(alone.direction_palm[0]), atol=1e-12)
+        local = (np.asarray(points) - np.asarray(data.geom_xpos[k])) @ rotations[k]
+        expected = np.asarray(geom_signed_distance(int(kind), jnp.asarray(geoms.size[k]), jnp.asarray(local)))
+        assert int(together.point[k]) == int(np.argmin(expected))
+        np.testing.assert_allclose(np.asarray(together.distance[k]), expected.min(), atol=1e-12)

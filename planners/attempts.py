@@ -37,7 +37,7 @@ from .batching import Rows, plan_rows
 from .config import RETRY_MODES, Config
 from .grid import PalmGrid, attempt_rows
 from .planner import Problem, mesh_platform
-from .result import GraspResult
+from .result import GraspResult, preferred_attempts
 
 
 
@@ -121,9 +121,7 @@ def plan_attempts(problems: list[Problem], starts: list[PalmGrid], points: list[
             result = judge(k, states)
             tables[k].store(ids[k], result)
             rows_of[k] += len(ids[k])
-            kept_first = np.asarray(result.feasible, bool)  # the kind of grasp best_attempts keeps first
-            if config.grid.keep == "converged":
-                kept_first = kept_first & np.asarray(result.converged, bool)
+            kept_first = preferred_attempts(result.feasible, result.converged, config.grid.keep)
             found = np.zeros(points[k], bool)
             np.logical_or.at(found, ids[k] % points[k], kept_first)
             pending[k] &= ~found

@@ -35,7 +35,8 @@ with a fingertip normal up to tens of degrees off the surface's, its pad tilted 
 against 0.57 mm for feasible converged ones). So a point counts as
 feasible (or converged) when any of its attempts is; ``attempt`` records which was kept,
 ``attempt_feasible`` every attempt's flag and ``attempt_planned`` which attempts ran at all (with
-``[grid] retry = "failed"`` an attempt runs only where the earlier ones found no feasible grasp:
+``[grid] retry = "failed"`` an attempt runs only where the earlier ones found no grasp of the kind kept
+first, :func:`preferred_attempts`:
 ``planners.attempts``; one that did not run counts as not feasible). ``results.json`` reports each
 attempt's feasible rate, how many points it ran on, and the feasible rate after the first k
 attempts (the same in both retry modes).
@@ -213,6 +214,16 @@ def summarize(problem: Problem, states: PlannerState, config: Config = Config(),
     )
 
 
+def preferred_attempts(feasible, converged, keep: str) -> np.ndarray:
+    """Bool array like ``feasible``: the attempts of the kind that ``[grid] keep`` keeps first, feasible
+    and converged (``keep = "converged"``) or feasible (``"quality"``). One home for the rule: the
+    ranking of :func:`best_attempts` and the stop test of ``retry = "failed"`` (``planners.attempts``)."""
+    if keep not in KEEP_RULES:
+        raise ValueError(f"best_attempts: keep {keep!r} unknown; rules: {', '.join(KEEP_RULES)}")
+    feasible = np.asarray(feasible, bool)
+    return feasible & np.asarray(converged, bool) if keep == "converged" else feasible
+
+
 def best_attempts(result: GraspResult, attempts: int, planned=None, keep: str = "converged") -> GraspResult:
     """One grasp per grid point from a result of ``attempts`` starts per point, attempt-major
     (row ``k * B + i``: attempt k of point i; :func:`planners.grid.attempt_rows`): per point, with
@@ -235,11 +246,9 @@ def best_attempts(result: GraspResult, attempts: int, planned=None, keep: str = 
     if not ran[0].all():
         raise ValueError("best_attempts: attempt 0 of every grid point must be planned")
     feasible, converged, quality = by_point(result.feasible) & ran, by_point(result.converged) & ran, by_point(result.quality)
-    if keep not in KEEP_RULES:
-        raise ValueError(f"best_attempts: keep {keep!r} unknown; rules: {', '.join(KEEP_RULES)}")
-    # tiers: (feasible and converged, with keep = "converged") > feasible > converged > neither > not planned;
+    # tiers: preferred (preferred_attempts) > feasible > converged > neither > not planned;
     # within a feasible tier the larger quality (scaled into [0, 1) so it never crosses a tier)
-    tier = np.where(feasible, 2 + (converged & (keep == "converged")), np.where(converged, 1, np.where(ran, 0, -1)))
+    tier = np.where(feasible, 2 + preferred_attempts(feasible, converged, keep), np.where(converged, 1, np.where(ran, 0, -1)))
     within = np.where(feasible, np.clip(quality, 0.0, None), 0.0)
     rank = tier + within / (1.0 + within.max(initial=0.0))
     attempt = np.argmax(rank, axis=0)  # the first of equal ranks: attempt 0 when none is feasible or converged

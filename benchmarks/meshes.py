@@ -18,7 +18,9 @@ shape, variant, samples, normal weight and targets, the object name, the loader
 path (``closed`` / ``open`` / ``visibility``) and what cleaning removed, mean and max normal error
 (deg) and distance (mm), whether the fidelity guard passed, the load + sample + fit time (s). The
 built-in convex shapes (sphere, box,
-teacan), exported and reloaded the same way, give the convex reference at the default 60 samples.
+teacan), exported and reloaded the same way, give the convex reference at ``--convex-samples``
+(default 60 and 100). ``--samplings farthest,residual`` fits every row with each ``[gpis] sampling``
+rule (``gpis_jax/residual_samples.py``).
 
 ``--sweep-poses N`` (a perfect square, 0 to skip) adds sweeps of N poses on every shape, clean and
 with slivers, for each of ``--sweep-hands`` (default dora) (``planners.sweep.run_sweep``;
@@ -33,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import itertools
 import sys
 import tempfile
 import time
@@ -56,7 +59,8 @@ from planners.config import load_config  # noqa: E402
 VARIANTS = ("clean", "slivers", "off_centre", "millimetre")
 CONVEX = ("sphere", "box", "teacan")
 THIN_WALLS_TARGETS = load_config("thin_walls").gpis.normal_targets
-COLUMNS = (("shape", "6s"), ("variant", "10s"), ("samples", "4d"), ("normal_weight", "4.2f"), ("normal_targets", "9s"),
+COLUMNS = (("shape", "6s"), ("variant", "10s"), ("samples", "4d"), ("sampling", "8s"), ("normal_weight", "4.2f"),
+           ("normal_targets", "9s"),
            ("loader_path", "10s"),
            ("normal_error_deg_mean", "6.2f"), ("normal_error_deg_max", "7.2f"), ("distance_mm_mean", "6.3f"),
            ("distance_mm_max", "6.2f"), ("within_thresholds", "1d"), ("fit_s", "5.2f"))
@@ -80,10 +84,10 @@ def write_variants(shape: procedural.ProceduralShape, folder: Path) -> dict:
 
 
 def measure(path: Path, scale, samples: int, normal_weight: float = 0.0, interior: str = "deepest",
-            normal_targets: str = "unit") -> dict:
+            normal_targets: str = "unit", sampling: str = "farthest") -> dict:
     """Load + fit ``path`` at ``samples`` points; the fidelity guard's numbers and the loader facts."""
     config = gp.GPISConfig(num_samples=samples, sample_normal_weight=normal_weight, interior=interior,
-                           normal_targets=normal_targets)
+                           normal_targets=normal_targets, sampling=sampling)
     started = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -140,19 +144,22 @@ def main(argv=None):
                         help="comma-separated [gpis] normal_targets values (default: the paper's and thin_walls')")
     parser.add_argument("--shapes", default="bowl,mug", help=f"comma-separated: {', '.join(procedural.PROCEDURAL_SHAPES)}")
     parser.add_argument("--convex", default=",".join(CONVEX), help="built-in convex references (empty: none)")
+    parser.add_argument("--convex-samples", default="60,100", help="comma-separated GPIS sample counts of those")
+    parser.add_argument("--samplings", default="farthest", help=f"comma-separated [gpis] sampling values: {', '.join(gp.SAMPLINGS)}")
     parser.add_argument("--sweep-poses", type=int, default=0, help="sweeps of this many poses on every shape (0: none)")
     parser.add_argument("--sweep-hands", default="dora", help="comma-separated hands of those sweeps")
     parser.add_argument("--sweep-samples", type=int, default=150, help="GPIS samples of those sweeps")
     parser.add_argument("--sweep-normal-weight", type=float, default=0.1, help="[gpis] sample_normal_weight of those sweeps")
     parser.add_argument("--sweep-normal-targets", default=THIN_WALLS_TARGETS, choices=list(gp.NORMAL_TARGETS),
                         help="[gpis] normal_targets of those sweeps (default: thin_walls')")
-    parser.add_argument("--interior", default="deepest", choices=["centre", "deepest", "medial"],
-                        help="[gpis] interior of every fit and sweep")
+    parser.add_argument("--interior", default=gp.GPISConfig().interior, choices=["centre", "deepest", "medial"],
+                        help="[gpis] interior of every fit and sweep (default: the config's)")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     counts = parse_list(args.samples, int)
     weights = parse_list(args.normal_weights, float)
     targets = parse_list(args.normal_targets)
+    samplings = parse_list(args.samplings)
     rows, sweeps = [], []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -165,30 +172,29 @@ def main(argv=None):
             paths = write_variants(shape, folder)
             shape_paths[name] = paths
             for variant, (path, scale) in paths.items():
-                for weight in weights:
-                    for target in targets:
-                        for samples in counts:
-                            rows.append({"shape": name, "variant": variant, "samples": samples, "normal_weight": weight,
-                                         "normal_targets": target, "interior": args.interior,
-                                         **measure(path, scale, samples, weight, args.interior, target)})
-                            print_row(rows[-1], COLUMNS)
+                for weight, target, samples, sampling in itertools.product(weights, targets, counts, samplings):
+                    rows.append({"shape": name, "variant": variant, "samples": samples, "sampling": sampling,
+                                 "normal_weight": weight, "normal_targets": target, "interior": args.interior,
+                                 **measure(path, scale, samples, weight, args.interior, target, sampling)})
+                    print_row(rows[-1], COLUMNS)
         for name in parse_list(args.convex):
             path = folder / "convex" / name / "model.stl"
             path.parent.mkdir(parents=True)
             make_object(name).export(path)
-            for weight in weights:
-                for target in targets:
-                    rows.append({"shape": name, "variant": "clean", "samples": 60, "normal_weight": weight,
-                                 "normal_targets": target, "interior": args.interior,
-                                 **measure(path, None, 60, weight, args.interior, target)})
-                    print_row(rows[-1], COLUMNS)
+            for weight, target, samples, sampling in itertools.product(weights, targets, parse_list(args.convex_samples, int),
+                                                                       samplings):
+                rows.append({"shape": name, "variant": "clean", "samples": samples, "sampling": sampling,
+                             "normal_weight": weight, "normal_targets": target, "interior": args.interior,
+                             **measure(path, None, samples, weight, args.interior, target, sampling)})
+                print_row(rows[-1], COLUMNS)
         if args.sweep_poses:
             for name, paths in shape_paths.items():
                 sweeps += sweep_rows(name, paths, parse_list(args.sweep_hands), args.sweep_poses, args.sweep_samples,
                                      args.sweep_normal_weight, args.interior, args.sweep_normal_targets)
     device = jax.default_backend()
     out = args.out or f"benchmarks/results/meshes-{device}-{datetime.date.today().isoformat()}.json"
-    settings = {"samples": counts, "normal_weights": weights, "normal_targets": targets, "shapes": parse_list(args.shapes),
+    settings = {"samples": counts, "normal_weights": weights, "normal_targets": targets, "samplings": samplings,
+                "convex_samples": parse_list(args.convex_samples, int), "shapes": parse_list(args.shapes),
                 "variants": list(VARIANTS),
                 "convex": parse_list(args.convex), "held_out_points": gp.GPISConfig().fidelity_points,
                 "sliver_pairs": 24, "sweep_poses": args.sweep_poses, "sweep_samples": args.sweep_samples,

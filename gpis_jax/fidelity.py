@@ -160,7 +160,9 @@ def fidelity_guard(model: gp.GPIS, source, config: gp.GPISConfig = gp.GPISConfig
         message = (f"GPIS of '{source.name}' fits its object poorly: {', '.join(excess)} ({stats['held_out_points']} "
                    f"held-out surface samples; loader path: {source.loader_path}); grasps planned on it may miss "
                    f"the real surface. Fit more GPIS points: --samples {suggested_samples(config.num_samples)} "
-                   f"(now {config.num_samples}; [gpis] num_samples)" + phantom_advice
+                   f"(now {config.num_samples}; [gpis] num_samples)"
+                   + ('; place them where the fit errs: [gpis] sampling = "residual"' if config.sampling == "farthest" else "")
+                   + phantom_advice
                    + thin_wall_advice(config, interior_named=bool(phantom_advice)))
         if warn:
             warnings.warn(message, stacklevel=2)

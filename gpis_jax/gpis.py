@@ -92,6 +92,9 @@ NORMAL_TARGETS = ("unit", "thickness")  # [gpis] normal_targets (module docstrin
 GRADIENT_FLOOR = 1e-6  # per metre: |dl/dp| below this is floored in the first-order distance
 
 
+SAMPLINGS = ("farthest", "residual")
+
+
 @dataclasses.dataclass(frozen=True)
 class GPISConfig:
     """Fitting options (section ``[gpis]`` of the config)."""
@@ -106,6 +109,9 @@ class GPISConfig:
     interior: str = "medial"  # interior sample (Eq. 11): "centre" (the paper: the centre, l = -1), "deepest" (the centre if inside, else a deep point by the samples; l = -1; configs/paper.toml) or "medial" (as deepest, judged by the mesh or the whole cloud, l = -depth/p_max: no zero-level sheets off the object, thin walls)
     normal_targets: str = "unit"  # normal targets of the surface samples (Eq. 10): "unit" (the paper: the outward unit normal) or "thickness" (beyond the paper, for thin walls: scaled by min(1, h/delta), h the half-thickness of the material behind the sample, delta the samples' spacing; the "medial" interior target rounded to match)
     sample_seed: int = 0  # seed of the surface sampling
+    sampling: str = "farthest"  # where the samples go: "farthest" (the paper's even spread, Sec. III-B2) or "residual" (beyond the paper: a farthest-point start, then greedy rounds add the candidates of the largest normal error of the fit; with 100 samples the closest surface, not the most feasible grasps: gpis_jax/residual_samples.py)
+    residual_start: float = 0.6  # "residual": share of num_samples placed by farthest-point sampling first
+    residual_rounds: int = 8  # "residual": fit-and-add rounds that place the rest
     sample_normal_weight: float = 0.0  # farthest-point sampling distance^2 = |dp|^2 + (w p_max)^2 |dn|^2: w > 0 (e.g. 0.1) samples both sides of thin walls; 0: plain distance (the paper's even spread)
     mesh_components: str = "all"  # mesh cleaning keeps "all" non-debris connected pieces or only the "largest"
     fidelity_points: int = 2000  # held-out surface samples of the fidelity check (the gpis command and every sweep)
@@ -130,6 +136,10 @@ class GPISConfig:
                 f"mesh_components must be 'all' or 'largest', got {self.mesh_components!r}")
         require(self.fidelity_points >= 10, section, "fidelity_points must be >= 10")
         require(self.sample_normal_weight >= 0, section, "sample_normal_weight must be >= 0")
+        require(self.sampling in SAMPLINGS, section, f"sampling must be 'farthest' or 'residual', got {self.sampling!r}")
+        require(0 < self.residual_start <= 1, section, f"residual_start must be in (0, 1], got {self.residual_start}")
+        require(int(self.residual_rounds) == self.residual_rounds and self.residual_rounds >= 1, section,
+                f"residual_rounds must be an integer >= 1, got {self.residual_rounds}")
         require(self.fidelity_normal_deg > 0 and self.fidelity_distance_m > 0, section,
                 "fidelity_normal_deg and fidelity_distance_m must be > 0")
         require(self.fidelity_phantom_m > 0 and 0 <= self.fidelity_phantom_share <= 1, section,
@@ -191,7 +201,7 @@ def exterior_directions(count: int = NUM_EXTERIOR_SAMPLES) -> np.ndarray:
 
 
 @contextlib.contextmanager
-def _float64():
+def float64_scope():
     """Run JAX in float64 inside the block (fit-time linear algebra), whatever the global setting."""
     scope = getattr(jax, "enable_x64", None)
     if scope is None:  # older jax
@@ -200,6 +210,7 @@ def _float64():
         yield
 
 
+@jax.jit
 def _gram(kernel, x):
     """``K(X, X)`` of Eq. 38: (4N, 4N), sample-major blocks ``[l, n]`` per sample."""
     blocks = jax.vmap(lambda a: jax.vmap(lambda b: block_kernel(kernel, a, b))(x))(x)  # (N, N, 4, 4)
@@ -354,6 +365,13 @@ def make_kernel(config: GPISConfig, x: np.ndarray):
     return ThinPlate(psi=np.float64(scipy.spatial.distance.pdist(x).max()))
 
 
+def gram_matrix(kernel, x: np.ndarray) -> np.ndarray:
+    """The ``(4N, 4N)`` Gram matrix ``K`` of training inputs ``x`` (N, 3) in float64 (host numpy; one
+    compiled program per N)."""
+    with float64_scope():
+        return np.asarray(_gram(jax.tree_util.tree_map(jnp.asarray, kernel), jnp.asarray(x, jnp.float64)))
+
+
 def fit(points, normals, config: GPISConfig = GPISConfig(), where: str = "point cloud", signed_distance=None):
     """Fit a GPIS to surface samples (metres, outward normals): returns ``(GPIS, FitReport)``.
 
@@ -369,9 +387,8 @@ def fit(points, normals, config: GPISConfig = GPISConfig(), where: str = "point 
         points, normals, min_points=config.min_points, duplicate_tol=config.duplicate_tol, where=where
     )
     x, y, centre, p_max, interior = training_set(samples, config.interior, signed_distance, config.normal_targets)
-    with _float64():
-        kernel = make_kernel(config, x)
-        gram = np.asarray(jax.jit(_gram)(jax.tree_util.tree_map(jnp.asarray, kernel), jnp.asarray(x)))
+    kernel = make_kernel(config, x)
+    gram = gram_matrix(kernel, x)
     system = gram + config.noise_variance * np.eye(len(gram))
     eigenvalues = np.linalg.eigvalsh(0.5 * (system + system.T))
     condition = float(np.abs(eigenvalues).max() / max(np.abs(eigenvalues).min(), 1e-300))

@@ -737,6 +737,17 @@ def _check_count(count, name: str) -> int:
     return int(count)
 
 
+def candidate_pool(source: ObjectSource, count: int = 60, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The points that :func:`sample_surface` and greedy residual sampling
+    (:mod:`gpis_jax.residual_samples`) choose ``count`` training samples from: ``(P, 3)`` metres and
+    ``(P, 3)`` outward unit normals. Meshes: ``50 * count`` (at least 2,000) area-weighted random
+    points with smooth normals (seeded by ``seed``). Clouds: the given points."""
+    if source.mesh is None:
+        return source.points, source.normals
+    return _mesh_random_samples(source, max(_DENSE_FACTOR * _check_count(count, "candidate_pool"), 2000),
+                                np.random.default_rng(seed))
+
+
 def sample_surface(source: ObjectSource, count: int = 60, seed: int = 0, *, normal_weight: float = 0.0) -> SurfaceSamples:
     """Training samples for the GPIS (paper Eq. 7-8): about ``count`` evenly spread surface points.
 
@@ -757,11 +768,7 @@ def sample_surface(source: ObjectSource, count: int = 60, seed: int = 0, *, norm
     """
     count = _check_count(count, "sample_surface")
     where = f"surface samples of '{source.name}'"
-    if source.mesh is not None:
-        rng = np.random.default_rng(seed)
-        points, normals = _mesh_random_samples(source, max(_DENSE_FACTOR * count, 2000), rng)
-    else:
-        points, normals = source.points, source.normals
+    points, normals = candidate_pool(source, count, seed)
     idx = farthest_point_subsample(points, count, seed=seed, normals=normals, normal_weight=normal_weight)
     samples, _ = validate_samples(points[idx], normals[idx], min_points=min(10, count), where=where)
     return samples

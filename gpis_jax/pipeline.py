@@ -1,4 +1,4 @@
-"""From an object spec to a fitted GPIS: load (mesh or cloud) -> sample (Sec. III-B2) -> fit (Eq. 5-12).
+"""From an object spec to a fitted GPIS: load (mesh or cloud) -> sample (Sec. III-B2, or residual rounds) -> fit (Eq. 5-12).
 
 The one home of that chain: the sweep, the ``gpis`` report, the tables and the notebook all call
 :func:`fit_object`, so they fit the same model from the same config.
@@ -10,7 +10,8 @@ from typing import NamedTuple
 
 from . import gpis as gp
 from .mesh_distance import MeshDistance
-from .objects import load_object, sample_surface
+from .objects import candidate_pool, load_object, sample_surface
+from .residual_samples import residual_samples
 from .samples import SurfaceSamples
 
 
@@ -38,6 +39,19 @@ def inside_test(source, config: gp.GPISConfig = gp.GPISConfig()):
     return MeshDistance(source.mesh, name=source.name)
 
 
+def training_samples(source, config: gp.GPISConfig = gp.GPISConfig(), *, signed_distance=None) -> SurfaceSamples:
+    """The ``config.num_samples`` surface samples the GPIS of ``source`` is fitted to, by
+    ``config.sampling``: ``"farthest"`` (the paper's even spread, :func:`~gpis_jax.objects.sample_surface`)
+    or ``"residual"`` (:func:`~gpis_jax.residual_samples.residual_samples`, fitted with
+    ``signed_distance`` as the final fit will be), both from the same candidate pool and seed."""
+    if config.sampling == "farthest":
+        return sample_surface(source, count=config.num_samples, seed=config.sample_seed,
+                              normal_weight=config.sample_normal_weight)
+    points, normals = candidate_pool(source, config.num_samples, config.sample_seed)
+    return residual_samples(points, normals, config.num_samples, config, seed=config.sample_seed,
+                            signed_distance=signed_distance, where=f"surface samples of '{source.name}'")
+
+
 def fit_object(object_spec, config: gp.GPISConfig = gp.GPISConfig(), *, scale: float | None = None,
                name: str | None = None) -> FittedObject:
     """Load ``object_spec`` (a built-in name or a mesh/cloud path; ``name`` overrides the name it goes
@@ -47,8 +61,7 @@ def fit_object(object_spec, config: gp.GPISConfig = gp.GPISConfig(), *, scale: f
     that looks like millimetres (``scale`` None, largest extent > 2 m) is refused here, not merely
     warned about: a grasp plan on it would be meaningless (pass ``scale=0.001``, or ``scale=1``)."""
     source = load_object(object_spec, scale=scale, name=name, components=config.mesh_components, unit_check="error")
-    samples = sample_surface(source, count=config.num_samples, seed=config.sample_seed,
-                             normal_weight=config.sample_normal_weight)
-    model, report = gp.fit(samples.points, samples.normals, config, where=source.name,
-                           signed_distance=inside_test(source, config))
+    inside = inside_test(source, config)
+    samples = training_samples(source, config, signed_distance=inside)
+    model, report = gp.fit(samples.points, samples.normals, config, where=source.name, signed_distance=inside)
     return FittedObject(model, report, samples, source)

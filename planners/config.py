@@ -350,9 +350,11 @@ PAPER_GRID = dict(up="polar", attempts=1)
 """The ``[grid]`` switches of the paper's method: the palm's up axis along e_phi (Sec. IV-B)."""
 PAPER_BASELINE = dict(approach="fixed", num_directions=64)
 """The ``[baseline]`` of the paper's method: the palm fixed at the grid pose (Sec. IV-C), as before the search."""
-PAPER_GPIS = dict(interior="deepest")
-"""The ``[gpis]`` of the paper's method as its tables were run here: the interior sample at the centre when
-inside, else at a deep point by the samples, target -1 (Eq. 11; the default ``"medial"`` came later)."""
+PAPER_GPIS = dict(interior="deepest", num_samples=60, sampling="farthest")
+"""The ``[gpis]`` of the paper's method as its tables were run here: 60 samples spread evenly (Sec. III-B2),
+the interior sample at the centre when inside, else at a deep point by the samples, target -1 (Eq. 11; the
+default ``"medial"`` came later). The sample count and rule are pinned so that the paper's method stays
+itself whatever the defaults become."""
 
 
 def paper_method(config: Config) -> Config:

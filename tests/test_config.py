@@ -66,7 +66,7 @@ def test_shipped_configs_are_package_data_and_a_missing_one_is_an_error():
     assert sorted(p.name for p in folder.glob("*.toml")) == sorted(p.name for p in CONFIGS.glob("*.toml"))
     for name in ("default", "paper", "table1", "table2", "table3"):
         assert shipped_config(name).read_text() == (CONFIGS / f"{name}.toml").read_text()
-    with pytest.raises(ConfigError, match="table9.*shipped: default, paper, table1"):
+    with pytest.raises(ConfigError, match="table9.*shipped: default, fine_surface, paper, table1"):
         shipped_config("table9")
 
 
@@ -82,5 +82,5 @@ def test_config_option_takes_a_shipped_name(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "paper").write_text("[gpis]\nnum_samples = 70\n")
     assert load_config("paper").gpis.num_samples == 70
-    with pytest.raises(ConfigError, match="'thick_walls' not found.*shipped: default, paper"):
+    with pytest.raises(ConfigError, match="'thick_walls' not found.*shipped: default, fine_surface, paper"):
         load_config("thick_walls")

@@ -275,7 +275,7 @@ def test_fidelity_guard_warns_on_a_poor_fit_and_passes_a_good_one(files):
     config = gp.GPISConfig()
     fitted = fit_object(str(files["bowl", "clean"]), config)
     with pytest.warns(UserWarning, match=r"fits its object poorly.*mean normal error .* deg > 15 deg.*--samples 150 \(now 60"
-                                         r".*--config thin_walls"):
+                                         r".*sampling = \"residual\".*--config thin_walls"):
         check = fidelity_guard(fitted.model, fitted.source, config)
     assert not check["within_thresholds"] and check["suggested_samples"] == suggested_samples(60) == 150
     assert check["normal_error_deg_mean"] > 15 and check["loader_path"] == "closed" and check["held_out_points"] == 2000

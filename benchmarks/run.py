@@ -5,7 +5,8 @@
         [--race-batch 400] [--race-repeats 5]
 
 For each case two fresh processes run the real command line (``planners.cli.main(["sweep", ...])``)
-on one new, empty persistent compilation cache (``JAX_COMPILATION_CACHE_DIR``): the first is the
+on one new, empty persistent compilation cache (``JAX_COMPILATION_CACHE_DIR``; the program cache,
+``planners.program_cache``, lives beside it, so it starts empty too): the first is the
 **cold** process (everything compiles), the second the **warm-cache** process (programs load from
 the cache). Reported per case, each from the warm process unless named cold:
 

@@ -108,6 +108,7 @@ from .attractors import first_crossing, min_norm_weights
 from .config import BaselineConfig, PlannerConfig
 from .grid import fingertip_standoff
 from .planner import CONVERGED, MAX_STEPS, PlannerState, Problem
+from .program_cache import cached_jit
 
 APPROACH_SAMPLES = 32  # samples of the palm's approach line before the bisection of its first contact
 
@@ -375,7 +376,7 @@ def _search_batch_fn(problem, palm_pos, palm_rot, inputs, config, planner):
 
 # Module level; the shape-setting part of the BaselineConfig is static (static_config), the planner
 # config (only its normal_tol_deg is used) a traced pytree, so other planner gains do not recompile.
-_search_batch = jax.jit(_search_batch_fn, static_argnums=(4,))
+_search_batch = cached_jit("baseline_search", _search_batch_fn, static_argnums=(4,))
 
 
 def static_config(config: BaselineConfig) -> BaselineConfig:

@@ -13,29 +13,59 @@ import sys
 import warnings
 
 
-def compilation_cache_dir() -> str | None:
-    """Where the CLI keeps JAX's persistent compilation cache: ``$JAX_COMPILATION_CACHE_DIR`` if set,
-    else ``$XDG_CACHE_HOME/gpis-grasp/jax`` (default ``~/.cache/gpis-grasp/jax``); None (off) when
-    ``GPIS_GRASP_NO_CACHE`` is set to anything but ``""`` or ``0``."""
+def _cache_home() -> str | None:
+    """``$XDG_CACHE_HOME/gpis-grasp`` (default ``~/.cache/gpis-grasp``); None when ``GPIS_GRASP_NO_CACHE``
+    is set to anything but ``""`` or ``0``."""
     import os
     from pathlib import Path
 
     if os.environ.get("GPIS_GRASP_NO_CACHE", "") not in ("", "0"):
         return None
+    return str(Path(os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")) / "gpis-grasp")
+
+
+def compilation_cache_dir() -> str | None:
+    """Where the CLI keeps JAX's persistent compilation cache: ``$JAX_COMPILATION_CACHE_DIR`` if set,
+    else ``$XDG_CACHE_HOME/gpis-grasp/jax`` (default ``~/.cache/gpis-grasp/jax``); None (off) when
+    ``GPIS_GRASP_NO_CACHE`` is set to anything but ``""`` or ``0``."""
+    import os
+
+    home = _cache_home()
+    if home is None:
+        return None
+    return os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.join(home, "jax")
+
+
+def program_cache_dir() -> str | None:
+    """Where the CLI keeps traced programs (``planners.program_cache``): ``$GPIS_GRASP_PROGRAM_CACHE_DIR``
+    if set; else beside a ``$JAX_COMPILATION_CACHE_DIR`` (``<it>.programs``: a new compilation cache
+    starts with no programs either); else ``$XDG_CACHE_HOME/gpis-grasp/programs``. None (off) with
+    ``GPIS_GRASP_NO_CACHE``, as the compilation cache."""
+    import os
+
+    home = _cache_home()
+    if home is None:
+        return None
+    if os.environ.get("GPIS_GRASP_PROGRAM_CACHE_DIR"):
+        return os.environ["GPIS_GRASP_PROGRAM_CACHE_DIR"]
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-        return os.environ["JAX_COMPILATION_CACHE_DIR"]
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return str(Path(base) / "gpis-grasp" / "jax")
+        return os.environ["JAX_COMPILATION_CACHE_DIR"].rstrip("/\\") + ".programs"
+    return os.path.join(home, "programs")
 
 
 def enable_compilation_cache() -> str | None:
     """Turn on JAX's persistent compilation cache for this process (the CLI only; importing the library
     never does): every compilation is stored, however quick or small, so a later process with the
-    same hand, object size, batch bucket and static config loads it instead of compiling. Returns the
-    directory, or None when turned off (:func:`compilation_cache_dir`)."""
+    same hand, object size, batch bucket and static config loads it instead of compiling; and the
+    program cache (:func:`program_cache_dir`, ``planners.program_cache``), so that it need not trace
+    the planning loop and initial states again either. Returns the compilation cache directory, or
+    None when turned off (:func:`compilation_cache_dir`)."""
     import jax
 
+    from .program_cache import set_directory
+
     path = compilation_cache_dir()
+    set_directory(program_cache_dir())
     if path is None:
         return None
     jax.config.update("jax_compilation_cache_dir", path)
@@ -46,7 +76,7 @@ def enable_compilation_cache() -> str | None:
 
 def _add_common(parser):
     parser.add_argument("--config", help="TOML config file (see configs/default.toml; unknown keys are errors) or a "
-                        "shipped config's name: paper, thin_walls, table1, table2, table3")
+                        "shipped config's name: paper, thin_walls, fine_surface, table1, table2, table3")
     parser.add_argument("--force", action="store_true", help="overwrite existing result files in --out")
 
 

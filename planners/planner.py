@@ -76,6 +76,7 @@ from . import attractors as att
 from .clearance import clearance_points, clearance_rows
 from .config import PlannerConfig
 from .ik import ik_velocity, plain_cholesky, task_deviation
+from .program_cache import cached_jit, clear_all, compile_program
 
 RUNNING, CONVERGED, STALLED, MAX_STEPS, NUMERICAL, NO_PROGRESS = 0, 1, 2, 3, 4, 5
 REASONS = {RUNNING: "running", CONVERGED: "converged", STALLED: "stalled", MAX_STEPS: "max_steps",
@@ -388,19 +389,20 @@ def _init_batch_fn(problem, palm_pos, palm_rot, q, config, object_index=None):
     return _per_pose(lambda p, r, qq, one: init_state(one, p, r, qq, config), problem, object_index)(palm_pos, palm_rot, q)
 
 
-# Module-level jits; the config is a traced pytree argument (its gains are leaves), only the loop
-# lengths are static.
-_init_batch = jax.jit(_init_batch_fn)
-_advance = jax.jit(advance, static_argnums=(3,))
+# Module-level programs; the config is a traced pytree argument (its gains are leaves), only the loop
+# lengths are static. The loop and the initial states compile through planners.program_cache.
+_init_batch = cached_jit("initial_states", _init_batch_fn)
 _trace = jax.jit(trace, static_argnums=(3,))
 _COMPILED: dict = {}  # (structure, avals, chunk, flags) -> compiled advance; see compiled_advance
 _COMPILED_MAX = 32
 
 
 def clear_compiled() -> None:
-    """Drop every loop compiled by :func:`compiled_advance` (and JAX's own caches), freeing their
-    memory: for long processes that plan many different shapes (a test suite, a notebook)."""
+    """Drop every loop compiled by :func:`compiled_advance`, every :class:`~planners.program_cache.cached_jit`
+    program and JAX's own caches, freeing their memory: for long processes that plan many different
+    shapes (a test suite, a notebook)."""
     _COMPILED.clear()
+    clear_all()
     jax.clear_caches()
 
 
@@ -427,8 +429,9 @@ def compiled_advance(states: PlannerState, problem: Problem, config: PlannerConf
     if compiled is not None:
         return compiled, 0.0
     started = time.perf_counter()
-    if mesh is None:
-        compiled = _advance.lower(states, problem, config, int(num_steps), object_index).compile()
+    if mesh is None:  # through the program cache: a later process need not trace it again
+        compiled = compile_program("advance", lambda s, p, c, i: advance(s, p, c, int(num_steps), i),
+                                   (states, problem, config, object_index))
     else:
         with plain_cholesky():  # no LAPACK call that blocks the CPU devices' shared pool (planners/ik.py)
             compiled = _sharded_advance(mesh, int(num_steps), object_index is not None).lower(

@@ -76,6 +76,7 @@ from gpis_jax.precision import matmul as _mm
 from gpis_jax.safe_math import safe_norm, safe_normalize
 
 from .config import QualityConfig
+from .program_cache import cached_jit
 
 DEFAULT_MU = QualityConfig.friction
 """The paper's coefficient of friction (Sec. IV-C, Table III): ``[quality] friction``'s default."""
@@ -527,7 +528,8 @@ def epsilon_jax(
     return jnp.where(closure, epsilon, 0.0)
 
 
-_epsilon_batch = jax.jit(
+_epsilon_batch = cached_jit(
+    "epsilon",
     jax.vmap(lambda p, n, c, s, d, mu, edges: epsilon_jax(p, n, c, s, mu=mu, num_edges=edges, directions=d),
              in_axes=(0, 0, None, None, None, None, None)),
     static_argnums=(6,),

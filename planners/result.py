@@ -68,6 +68,7 @@ from .config import KEEP_RULES, Config
 from .planner import CONVERGED, REASONS, Problem, PlannerState, bucket_rows
 from .grid import attempt_rows
 from .quality import epsilon_batch
+from .program_cache import cached_jit
 
 MIN_JUDGED_ROWS = 16  # summarize pads smaller batches to this (one compile serves every small attempt round)
 LEVELS = ("converged", "on_surface", "collision_free", "self_collision_free", "force_closure", "feasible")
@@ -147,8 +148,8 @@ def _pad_rows(tree, rows: int):
     return jax.tree_util.tree_map(pad, tree)
 
 
-_evaluate = jax.jit(lambda problem, states, gpis_depth, object_points: jax.vmap(
-    lambda s: _evaluate_one(problem, s, gpis_depth, object_points))(states), static_argnums=2)
+_evaluate = cached_jit("evaluate", lambda problem, states, gpis_depth, object_points: jax.vmap(
+    lambda s: _evaluate_one(problem, s, gpis_depth, object_points))(states), static_argnums=(2,))
 
 
 def torque_scale(surface_points, centre) -> float:

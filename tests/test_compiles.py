@@ -7,17 +7,14 @@ compilation, eager op-by-op ones included), so a test fails if anything at all c
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gpis_jax import gpis as gp
-from gpis_jax.objects import load_object, sample_surface
-from hands.kinematics import load_hand
 from planners import planner as pl
-from planners.config import GridConfig, PlannerConfig, QualityConfig, planner_config_leaves
-from planners.grid import palm_grid
+from planners.config import PlannerConfig, QualityConfig, planner_config_leaves
 from planners.quality import _epsilon_batch, epsilon_batch
+
+from made_problems import dora_sphere
 
 
 
@@ -28,12 +25,7 @@ OTHER_GAINS = dict(alpha=0.45, beta=0.07, k_tan=0.4, k_nml=0.6, collision_gain=0
 
 @pytest.fixture(scope="module")
 def sphere():
-    hand = load_hand("dora")
-    samples = sample_surface(load_object("sphere"), count=60, seed=0)
-    model, _ = gp.fit(samples.points, samples.normals)
-    problem = pl.make_problem(hand, model, samples.points, jnp.float64)
-    grid = palm_grid(hand, samples.points, np.asarray(problem.gpis.centre), GridConfig(num_azimuth=4, num_polar=4))
-    return problem, grid
+    return dora_sphere(4)
 
 
 def test_config_pytree_splits_gains_from_static_options():
@@ -158,29 +150,36 @@ def test_quality_friction_is_traced(compiles_during):
     assert np.all(np.asarray(second) <= np.asarray(first)) and not np.allclose(first, second)
 
 
-def test_compile_cache_dir_follows_xdg_and_can_be_turned_off(monkeypatch, tmp_path):
-    from planners.cli import compilation_cache_dir
+def test_compile_and_program_cache_dirs_follow_xdg_and_can_be_turned_off(monkeypatch, tmp_path):
+    """The program cache (planners/program_cache.py) lives beside the compilation cache: a new
+    ``$JAX_COMPILATION_CACHE_DIR`` (the benchmark harness's cold processes) starts with no programs."""
+    from planners.cli import compilation_cache_dir, program_cache_dir
 
-    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
-    monkeypatch.delenv("GPIS_GRASP_NO_CACHE", raising=False)
+    for name in ("JAX_COMPILATION_CACHE_DIR", "GPIS_GRASP_NO_CACHE", "GPIS_GRASP_PROGRAM_CACHE_DIR"):
+        monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     assert compilation_cache_dir() == str(tmp_path / "gpis-grasp" / "jax")
+    assert program_cache_dir() == str(tmp_path / "gpis-grasp" / "programs")
     monkeypatch.delenv("XDG_CACHE_HOME")
     assert compilation_cache_dir().endswith(".cache/gpis-grasp/jax")
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "mine"))
-    assert compilation_cache_dir() == str(tmp_path / "mine")
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "mine") + "/")
+    assert compilation_cache_dir() == str(tmp_path / "mine") + "/"
+    assert program_cache_dir() == str(tmp_path / "mine") + ".programs"
+    monkeypatch.setenv("GPIS_GRASP_PROGRAM_CACHE_DIR", str(tmp_path / "p"))
+    assert program_cache_dir() == str(tmp_path / "p")
     monkeypatch.setenv("GPIS_GRASP_NO_CACHE", "1")
-    assert compilation_cache_dir() is None
+    assert compilation_cache_dir() is None and program_cache_dir() is None
 
 
-def test_importing_the_library_leaves_the_compile_cache_off():
+def test_importing_the_library_leaves_the_compile_and_program_caches_off():
     import subprocess
     import sys
 
-    code = "import planners.sweep, planners.cli, jax; print(jax.config.jax_compilation_cache_dir)"
+    code = ("import planners.sweep, planners.cli, jax; from planners import program_cache; "
+            "print(jax.config.jax_compilation_cache_dir, program_cache.directory())")
     env = {k: v for k, v in __import__("os").environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
-    assert out.stdout.strip().splitlines()[-1] == "None"
+    assert out.stdout.strip().splitlines()[-1] == "None None"
 
 
 def test_the_multi_device_cpu_loop_calls_no_lapack(sphere):

@@ -6,17 +6,22 @@ a rounded edge, and the GP, smooth at the scale of the sample spacing, rounds an
 there: on the built-in box (4 mm fillets) at 60 even samples the mean normal error at held-out surface
 points is 5 deg 1-2 cm from the edges and 17 deg 2-5 mm from them.
 
-``"residual"`` (beyond the paper; the default) chooses them by greedy residual fitting, the way
+``"residual"`` (beyond the paper; ``configs/fine_surface.toml``, not the default: with today's planner
+gains the sharper surface gave fewer feasible grasps, README "Results: where the GPIS samples go")
+chooses them by greedy residual fitting, the way
 Carr et al. (2001, "Reconstruction and representation of 3D objects with radial basis functions")
 choose RBF centres: start from the ``residual_start`` share of ``count`` farthest points, fit, measure
 the fit's normal error at every candidate (the same dense pool the farthest points come from: area-
 weighted random points of the mesh, or the cloud itself), add the worst candidates, no two closer
-than half the samples' median spacing, and refit; ``residual_rounds`` rounds until ``count``. The
+than half the samples' median spacing, and refit; about ``residual_rounds`` rounds until ``count``
+(more where the spacing rule leaves a round short; where no candidate is left, or a round's fit
+gives no finite error, the rest continue the farthest-point sampling). The
 sample count, the training-set rules (Eq. 9-12) and the fit are unchanged, so the model is an
 ordinary :class:`~gpis_jax.gpis.GPIS` of the same size: only where its samples sit differs.
 
 Cost: one small fit and one pass over the pool per round (about ``4 (count + 15)`` unknowns; the
-pool's normals in one jitted program of fixed shapes, compiled once per ``count`` and pool size).
+pool's normals in one jitted program of fixed shapes, compiled once per ``count``). A cloud's pool is
+a seeded random subset of at most ``max(50 count, 2000)`` of its points, as a mesh's pool has.
 Measured in ``benchmarks/meshes.py`` (README, "Your own scans").
 
 Frames and units: the pool and the result are in the object's frame, metres; scores are angles in
@@ -89,6 +94,19 @@ def _spread_worst(score, points, chosen, take: int, radius: float) -> list[int]:
     return picked
 
 
+def _continue_farthest(points, chosen: list, count: int) -> list:
+    """``chosen`` extended to ``count`` indices by farthest-point steps from the chosen set."""
+    chosen = list(chosen)
+    d2 = np.min(np.sum((points[:, None, :] - points[None, chosen, :]) ** 2, axis=-1), axis=1)
+    d2[chosen] = -np.inf
+    while len(chosen) < count:
+        j = int(np.argmax(d2))
+        chosen.append(j)
+        d2 = np.minimum(d2, np.sum((points - points[j]) ** 2, axis=1))
+        d2[chosen] = -np.inf
+    return chosen
+
+
 def median_spacing(points) -> float:
     """Median distance (m) from each point of ``points`` (k, 3) to its nearest other point."""
     distances = scipy.spatial.distance.squareform(scipy.spatial.distance.pdist(points))
@@ -125,9 +143,11 @@ def residual_samples(pool_points, pool_normals, count: int, config: gp.GPISConfi
             radius = 0.5 * median_spacing(pool_points[chosen])
             new = _spread_worst(np.nan_to_num(errors, nan=np.pi), pool_points, chosen,
                                 min(per_round, count - len(chosen)), radius)
-            if not new:  # every candidate is near a sample: fill up evenly instead
-                rest = farthest_point_subsample(pool_points, count, seed=seed)
-                new = [int(j) for j in rest if j not in set(chosen)][: count - len(chosen)]
+            if not np.any(np.isfinite(errors)):  # a fit that failed: no residual to go by
+                new = []
+            if not new:  # no candidate left apart from the samples: continue the farthest points instead
+                chosen = _continue_farthest(pool_points, chosen, count)
+                break
             chosen += new
     samples, _ = validate_samples(pool_points[chosen], pool_normals[chosen], min_points=min(10, count), where=where)
     return samples

@@ -90,6 +90,11 @@ def plain_cholesky():
         _PLAIN_CHOLESKY[0] = before
 
 
+def plain_cholesky_on() -> bool:
+    """Whether programs traced now factorise without LAPACK on the CPU (inside :func:`plain_cholesky`)."""
+    return _PLAIN_CHOLESKY[0]
+
+
 def _lapack_solve(gram, rhs):
     return cho_solve(cho_factor(gram), rhs)
 

@@ -75,7 +75,7 @@ from hands.se3 import integrate_palm_pose, orthonormalize
 from . import attractors as att
 from .clearance import clearance_points, clearance_rows
 from .config import PlannerConfig
-from .ik import ik_velocity, plain_cholesky, task_deviation
+from .ik import ik_velocity, plain_cholesky, plain_cholesky_on, task_deviation
 from .program_cache import cached_jit, clear_all, compile_program
 
 RUNNING, CONVERGED, STALLED, MAX_STEPS, NUMERICAL, NO_PROGRESS = 0, 1, 2, 3, 4, 5
@@ -431,7 +431,7 @@ def compiled_advance(states: PlannerState, problem: Problem, config: PlannerConf
     started = time.perf_counter()
     if mesh is None:  # through the program cache: a later process need not trace it again
         compiled = compile_program("advance", lambda s, p, c, i: advance(s, p, c, int(num_steps), i),
-                                   (states, problem, config, object_index))
+                                   (states, problem, config, object_index), static=(int(num_steps), plain_cholesky_on()))
     else:
         with plain_cholesky():  # no LAPACK call that blocks the CPU devices' shared pool (planners/ik.py)
             compiled = _sharded_advance(mesh, int(num_steps), object_index is not None).lower(

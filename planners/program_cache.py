@@ -8,12 +8,13 @@ Allegro x teacan, 16 rows: 3.75 s to trace and lower the loop, 0.13 s to deseria
 exported form). Here a program is traced once, exported (``jax.export``: its StableHLO module and the
 shapes it takes), written to the program cache, and later processes deserialise it instead of
 tracing; the compilation cache then skips XLA too. Results are those of the traced program (the
-same module: bit-equal, ``tests/test_program_cache.py``).
+same module; bit-equal on the CPU, ``tests/test_program_cache.py``).
 
 Key of a program: its name; the pytree structure of its arguments, which holds every static option
 (the config's ints, strings and on/off pattern; the hand model's static fields), hashed from its
-pickle; every leaf's shape, dtype and weak type; the versions of jax, jaxlib and mujoco-mjx; the
-backend and device kind; the x64 and default matmul precision flags; and a fingerprint of this
+pickle; every leaf's shape, dtype and weak type; the static values the function closes over; the
+versions of jax, jaxlib, mujoco-mjx, mujoco, numpy and scipy; the
+backend and device kind; the global flags a trace reads (:func:`trace_flags`); and a fingerprint of this
 package's own files (every ``.py`` of ``gpis_jax``, ``hands`` and ``planners`` and the hand assets),
 so that an edited or upgraded install never loads a stale program.
 
@@ -21,8 +22,12 @@ Files: ``<directory>/<name>-<key>.jaxexport`` (the output structure, pickled, th
 export), written atomically and readable by others. The directory is off (None) unless set:
 the ``gpis-grasp`` command sets it beside the compilation cache (``$XDG_CACHE_HOME/gpis-grasp/programs``,
 ``GPIS_GRASP_NO_CACHE=1`` turns both off; :func:`set_directory` in your own code). A file that cannot be
-read is traced and written anew. Loading unpickles the output structure: like JAX's own cache, the
-folder is the user's own. Only single-device programs go through here (a sharded loop traces as before).
+read is traced and written anew. Loading unpickles the output structure, so a folder that other users
+can write to is not used (warned once). Files accumulate over upgrades and edits (each changes every
+key): delete the folder to clear it. Only single-device programs go through here (a sharded loop
+traces as before); functions from outside this package are keyed by their arguments, static values
+and name only, so a caller of :func:`compile_program` must pass every value its function closes over
+as ``static``.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ import importlib.metadata
 import os
 import pickle
 import struct
+import warnings
 import weakref
 from pathlib import Path
 from typing import Callable
@@ -62,7 +68,8 @@ def directory() -> Path | None:
 
 
 def source_fingerprint() -> str:
-    """sha256 over the relative paths and bytes of this package's source and hand assets (once per process)."""
+    """sha256 over the relative paths and bytes of this package's source and hand assets, computed once,
+    when this module is imported (files edited later in a running process do not change it)."""
     global _FINGERPRINT
     if _FINGERPRINT is None:
         root = Path(__file__).resolve().parents[1]
@@ -78,7 +85,7 @@ def source_fingerprint() -> str:
 
 def _versions() -> tuple:
     found = []
-    for name in ("jax", "jaxlib", "mujoco-mjx"):
+    for name in ("jax", "jaxlib", "mujoco-mjx", "mujoco", "numpy", "scipy"):
         try:
             found.append(importlib.metadata.version(name))
         except importlib.metadata.PackageNotFoundError:
@@ -86,9 +93,18 @@ def _versions() -> tuple:
     return tuple(found)
 
 
+def trace_flags() -> tuple:
+    """The global JAX settings a trace reads that are not arguments: x64, matmul precision, dtype and
+    rank promotion, the PRNG."""
+    config = jax.config
+    return (bool(config.jax_enable_x64), str(config.jax_default_matmul_precision),
+            str(config.jax_numpy_dtype_promotion), str(config.jax_numpy_rank_promotion),
+            str(config.jax_default_prng_impl))
+
+
 def _leaf_aval(leaf) -> tuple:
     """(shape, dtype, weak type) of an argument leaf: an array, a ``jax.ShapeDtypeStruct`` or a Python scalar."""
-    weak = getattr(leaf, "weak_type", isinstance(leaf, (bool, int, float, complex)))
+    weak = getattr(leaf, "weak_type", type(leaf) in (int, float, complex))  # numpy scalars and bools are strong
     return tuple(getattr(leaf, "shape", np.shape(leaf))), jax.numpy.result_type(leaf).name, bool(weak)
 
 
@@ -98,8 +114,7 @@ def program_key(name: str, args: tuple, static: tuple = ()) -> str:
     leaves, in_tree = jax.tree_util.tree_flatten(args)
     device = jax.devices()[0]
     parts = (name, repr(static), pickle.dumps(in_tree), tuple(_leaf_aval(x) for x in leaves), _versions(),
-             jax.default_backend(), device.device_kind, bool(jax.config.jax_enable_x64),
-             str(jax.config.jax_default_matmul_precision), source_fingerprint())
+             jax.default_backend(), device.device_kind, trace_flags(), source_fingerprint())
     return hashlib.sha256(repr(parts).encode()).hexdigest()
 
 
@@ -137,39 +152,69 @@ def _read(path: Path):
     return pickle.loads(data[8:8 + length]), jax_export.deserialize(bytearray(data[8 + length:]))
 
 
+def _plain(flat, leaves, out_trees) -> Program:
+    return Program(jax.jit(flat).lower(*leaves).compile(), out_trees[-1], True)
+
+
+def _trusted(folder: Path) -> bool:
+    """A folder others cannot write to (loading unpickles the output structure): not group- or
+    world-writable, where it exists."""
+    try:
+        return not folder.exists() or not folder.stat().st_mode & 0o022
+    except OSError:
+        return False
+
+
+_WARNED: set = set()
+
+
+def _warn_once(name: str, message: str) -> None:
+    if name not in _WARNED:
+        _WARNED.add(name)
+        warnings.warn(message, stacklevel=3)
+
+
 def compile_program(name: str, function: Callable, args: tuple, static: tuple = ()) -> Program:
     """``function(*args)`` compiled for these arguments' structure and shapes, through the program
     cache when it is on (loaded if a process traced it before, else traced, exported and written).
-    ``static``: the hashable values ``function`` closes over that shape the program (for the key)."""
+    ``static``: every value ``function`` closes over that shapes the program (loop lengths, switches);
+    they are part of the key, as the arguments' structure and shapes are. A program jax.export cannot
+    take, or a cache folder others can write to, compiles plainly (warned once)."""
     leaves, in_tree = jax.tree_util.tree_flatten(args)
     out_trees: list = []
     flat = _flat(function, in_tree, out_trees)
     folder = _DIRECTORY
     if folder is None:
-        compiled = jax.jit(flat).lower(*leaves).compile()
-        return Program(compiled, out_trees[-1], True)
-    path = folder / f"{name}-{program_key(name, args, static)}.jaxexport"
-    if path.is_file():
-        try:
+        return _plain(flat, leaves, out_trees)
+    if not _trusted(folder):
+        _warn_once("untrusted", f"program cache {folder} is writable by other users: not used (planners/program_cache.py)")
+        return _plain(flat, leaves, out_trees)
+    try:
+        path = folder / f"{name}-{program_key(name, args, static)}.jaxexport"
+    except (pickle.PicklingError, TypeError, AttributeError):  # structure that cannot be keyed: no cache
+        return _plain(flat, leaves, out_trees)
+    try:
+        if path.is_file():
             out_tree, exported = _read(path)
             return Program(jax.jit(exported.call).lower(*leaves).compile(), out_tree, False)
-        except Exception:  # noqa: BLE001 - unreadable or from an incompatible writer: trace anew
-            pass
+    except Exception:  # noqa: BLE001 - unreadable, or from an incompatible writer: trace anew and rewrite
+        pass
     try:
         exported = jax_export.export(jax.jit(flat))(*leaves)
-    except Exception:  # noqa: BLE001 - a program jax.export cannot take: trace and compile it plainly
-        return Program(jax.jit(flat).lower(*leaves).compile(), out_trees[-1], True)
+    except Exception as error:  # noqa: BLE001 - e.g. a custom call jax.export does not allow
+        _warn_once(name, f"program {name!r} cannot be exported ({type(error).__name__}: {error}); "
+                         "it is traced in every process")
+        return _plain(flat, leaves, out_trees)
     try:
         _write(path, out_trees[-1], exported.serialize())
-    except (OSError, ImportError):  # a read-only cache, or no flatbuffers to serialise with: use it unsaved
+    except (OSError, ImportError, pickle.PicklingError, TypeError):  # read-only cache, no flatbuffers: unsaved
         pass
     return Program(jax.jit(exported.call).lower(*leaves).compile(), out_trees[-1], True)
 
 
 def _abstract_key(args: tuple, static: tuple) -> tuple:
     leaves, treedef = jax.tree_util.tree_flatten(args)
-    return (treedef, tuple(_leaf_aval(x) for x in leaves), static, bool(jax.config.jax_enable_x64),
-            str(jax.config.jax_default_matmul_precision), _DIRECTORY)
+    return (treedef, tuple(_leaf_aval(x) for x in leaves), static, trace_flags(), _DIRECTORY)
 
 
 class cached_jit:  # noqa: N801 - used like jax.jit
@@ -179,7 +224,7 @@ class cached_jit:  # noqa: N801 - used like jax.jit
     arrays (and Python scalars) except those at ``static_argnums`` (hashable)."""
 
     def __init__(self, name: str, function: Callable, static_argnums: tuple = ()):
-        self.name, self.function, self.static_argnums = name, function, tuple(static_argnums)
+        self.name, self.function, self.static_argnums = name, function, tuple(sorted(set(static_argnums)))
         self._programs: dict = {}
         _INSTANCES.add(self)
 
@@ -195,7 +240,11 @@ class cached_jit:  # noqa: N801 - used like jax.jit
 
         return call
 
-    def __call__(self, *args):
+    def __call__(self, *args, **kwargs):
+        if kwargs:
+            raise TypeError(f"{self.name}: pass arguments by position (got keywords {sorted(kwargs)})")
+        if any(not 0 <= i < len(args) for i in self.static_argnums):
+            raise TypeError(f"{self.name}: static_argnums {self.static_argnums} out of range for {len(args)} arguments")
         static, dynamic = self._split(args)
         key = _abstract_key(dynamic, static)
         program = self._programs.get(key)
@@ -208,6 +257,9 @@ class cached_jit:  # noqa: N801 - used like jax.jit
 
     def clear(self) -> None:
         self._programs.clear()
+
+
+source_fingerprint()  # at import: the code this process runs, not what the files hold later
 
 
 def clear_all() -> None:

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from gpis_jax import files
-from gpis_jax.errors import ConfigError, ValidationError
+from gpis_jax.errors import ValidationError
 from gpis_jax.objects import object_name
 
 from .config import Config, ValidationConfig, apply_overrides, load_config, paper_method, shipped_config

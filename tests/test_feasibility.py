@@ -8,12 +8,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from gpis_jax import gpis as gp
 from gpis_jax.pipeline import fit_object
 from hands.kinematics import load_hand, points_and_jacobian
 from planners import attractors as att
 from planners.clearance import clearance_points, clearance_rows
-from planners.config import Config, ConfigError, GridConfig, PlannerConfig, apply_overrides, config_from_dict, load_config, shipped_config
+from planners.config import Config, ConfigError, GridConfig, apply_overrides, config_from_dict, load_config, shipped_config
 from planners.grid import palm_grid
 from planners.planner import CONVERGED, initial_states, make_problem, plan_step
 from planners.quality import epsilon_batch

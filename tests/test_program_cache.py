@@ -56,6 +56,12 @@ def test_a_loaded_program_plans_exactly_as_the_traced_one(sphere, cache, compile
     assert loaded and not any(program.traced for program in loaded)
     for a, b in zip(_leaves(first), _leaves(second)):
         np.testing.assert_array_equal(a, b)
+    # another loop length is another program (it closes over the length: a static of the key)
+    longer, _ = pl.plan(problem, pos, rot, CONFIG, chunk_steps=40, compact=False)
+    assert len(list(cache.glob("advance-*.jaxexport"))) == 2
+    np.testing.assert_array_equal(np.asarray(longer.steps), np.asarray(first.steps))
+    for a, b in zip(_leaves(first), _leaves(longer)):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
     pc.set_directory(None)
     pl.clear_compiled()
     plain, _ = pl.plan(problem, pos, rot, CONFIG, chunk_steps=20, compact=False)
@@ -115,3 +121,22 @@ def test_another_process_computes_the_same_key(sphere):
                                                      jnp.zeros((4, problem.hand.q_star.shape[0])), CONFIG))
     assert out.stdout.strip().splitlines()[-1] == pc.program_key("advance", (states, problem, CONFIG, None))
 
+
+
+def test_static_values_and_scalar_kinds_are_part_of_the_key(cache):
+    x = jnp.arange(3.0)
+    programs = [pc.compile_program("scaled", lambda a, n=n: a * n, (x,), static=(n,)) for n in (1, 5)]
+    assert all(p.traced for p in programs)
+    np.testing.assert_array_equal(programs[1](x), 5 * np.arange(3.0))
+    assert pc.compile_program("scaled", lambda a: a * 5, (x,), static=(5,)).traced is False  # loaded
+    assert pc._leaf_aval(2.0)[2] and not pc._leaf_aval(np.float64(2.0))[2] and not pc._leaf_aval(True)[2]
+    scale = pc.cached_jit("scale", lambda a, s: a * s)
+    assert scale(x, 2.0).dtype == x.dtype and scale(x.astype(jnp.float32), np.float64(2.0)).dtype == jnp.float64
+    assert scale._cache_size() == 2
+
+
+def test_a_folder_others_can_write_to_is_not_used(sphere, cache, recwarn):
+    cache.mkdir(parents=True)
+    cache.chmod(0o777)
+    program = pc.compile_program("open", lambda a: a + 1, (jnp.ones(2),))
+    assert program.traced and not list(cache.iterdir())

@@ -8,7 +8,10 @@ Allegro x teacan, 16 rows: 3.75 s to trace and lower the loop, 0.13 s to deseria
 exported form). Here a program is traced once, exported (``jax.export``: its StableHLO module and the
 shapes it takes), written to the program cache, and later processes deserialise it instead of
 tracing; the compilation cache then skips XLA too. Results are those of the traced program (the
-same module; bit-equal on the CPU, ``tests/test_program_cache.py``).
+same module; bit-equal on the CPU, ``tests/test_program_cache.py``; on the GPU the exported module
+compiles to other float rounding than a plain ``jit`` of the same function, as another batch size
+does: measured on one H100, dora x teacan, 400 x 16 rows, 22 of 32 result arrays differed in bits,
+feasible 98.75 vs 98.50 %; cold and warm cached processes gave the same bits).
 
 Key of a program: its name; the pytree structure of its arguments, which holds every static option
 (the config's ints, strings and on/off pattern; the hand model's static fields), hashed from its

@@ -744,8 +744,12 @@ def candidate_pool(source: ObjectSource, count: int = 60, seed: int = 0) -> tupl
     points with smooth normals (seeded by ``seed``). Clouds: the given points."""
     if source.mesh is None:
         return source.points, source.normals
-    return _mesh_random_samples(source, max(_DENSE_FACTOR * _check_count(count, "candidate_pool"), 2000),
-                                np.random.default_rng(seed))
+    return _mesh_random_samples(source, pool_size(_check_count(count, "candidate_pool")), np.random.default_rng(seed))
+
+
+def pool_size(count: int) -> int:
+    """Points of a mesh's candidate pool for ``count`` training samples: ``50 * count``, at least 2,000."""
+    return max(_DENSE_FACTOR * count, 2000)
 
 
 def sample_surface(source: ObjectSource, count: int = 60, seed: int = 0, *, normal_weight: float = 0.0) -> SurfaceSamples:

@@ -12,7 +12,7 @@ import numpy as np
 
 from . import gpis as gp
 from .mesh_distance import MeshDistance
-from .objects import candidate_pool, load_object, sample_surface
+from .objects import candidate_pool, load_object, pool_size, sample_surface
 from .residual_samples import residual_samples
 from .samples import SurfaceSamples
 
@@ -50,7 +50,7 @@ def training_samples(source, config: gp.GPISConfig = gp.GPISConfig(), *, signed_
         return sample_surface(source, count=config.num_samples, seed=config.sample_seed,
                               normal_weight=config.sample_normal_weight)
     points, normals = candidate_pool(source, config.num_samples, config.sample_seed)
-    cap = max(50 * config.num_samples, 2000)
+    cap = pool_size(config.num_samples)
     if len(points) > cap:  # a large cloud: score a seeded random subset each round, as a mesh's pool
         keep = np.sort(np.random.default_rng(config.sample_seed).choice(len(points), cap, replace=False))
         points, normals = points[keep], normals[keep]

@@ -94,19 +94,6 @@ def _spread_worst(score, points, chosen, take: int, radius: float) -> list[int]:
     return picked
 
 
-def _continue_farthest(points, chosen: list, count: int) -> list:
-    """``chosen`` extended to ``count`` indices by farthest-point steps from the chosen set."""
-    chosen = list(chosen)
-    d2 = np.min(np.sum((points[:, None, :] - points[None, chosen, :]) ** 2, axis=-1), axis=1)
-    d2[chosen] = -np.inf
-    while len(chosen) < count:
-        j = int(np.argmax(d2))
-        chosen.append(j)
-        d2 = np.minimum(d2, np.sum((points - points[j]) ** 2, axis=1))
-        d2[chosen] = -np.inf
-    return chosen
-
-
 def median_spacing(points) -> float:
     """Median distance (m) from each point of ``points`` (k, 3) to its nearest other point."""
     distances = scipy.spatial.distance.squareform(scipy.spatial.distance.pdist(points))
@@ -146,7 +133,8 @@ def residual_samples(pool_points, pool_normals, count: int, config: gp.GPISConfi
             if not np.any(np.isfinite(errors)):  # a fit that failed: no residual to go by
                 new = []
             if not new:  # no candidate left apart from the samples: continue the farthest points instead
-                chosen = _continue_farthest(pool_points, chosen, count)
+                chosen = list(farthest_point_subsample(pool_points, count, normals=pool_normals,
+                                                       normal_weight=config.sample_normal_weight, start=chosen))
                 break
             chosen += new
     samples, _ = validate_samples(pool_points[chosen], pool_normals[chosen], min_points=min(10, count), where=where)

@@ -244,7 +244,8 @@ def _plane_normals(points: np.ndarray, neighbours: np.ndarray, mask: np.ndarray 
     return vectors[:, :, 0]
 
 
-def farthest_point_subsample(points, count: int, seed: int = 0, *, normals=None, normal_weight: float = 0.0) -> np.ndarray:
+def farthest_point_subsample(points, count: int, seed: int = 0, *, normals=None, normal_weight: float = 0.0,
+                             start=None) -> np.ndarray:
     """Indices of ``count`` points chosen by greedy farthest-point sampling (deterministic).
 
     The first index is drawn with ``numpy.random.default_rng(seed)``; each next one is the point
@@ -262,6 +263,8 @@ def farthest_point_subsample(points, count: int, seed: int = 0, *, normals=None,
       seed: picks the starting point.
       normals: ``(m, 3)`` unit normals (used only when ``normal_weight > 0``).
       normal_weight: ``w`` above (dimensionless, >= 0).
+      start: indices already chosen (distinct, fewer than ``count``): the result begins with them and
+        continues farthest from them (``seed`` is then not used); None: one seeded start point.
 
     Returns:
       ``(min(count, m),)`` int64 indices into ``points``.
@@ -280,11 +283,14 @@ def farthest_point_subsample(points, count: int, seed: int = 0, *, normals=None,
             raise PointCloudError(f"farthest_point_subsample: normals {nrm.shape} must match points {pts.shape}")
         pts = np.hstack([pts, (normal_weight * cloud_diameter(pts)) * nrm])
     count = min(int(count), m)
+    first = [int(np.random.default_rng(seed).integers(m))] if start is None else [int(i) for i in start]
     chosen = np.empty(count, dtype=np.int64)
-    chosen[0] = int(np.random.default_rng(seed).integers(m))
-    d2 = np.sum((pts - pts[chosen[0]]) ** 2, axis=1)
-    d2[chosen[0]] = -np.inf  # never pick a chosen index again (matters with duplicates)
-    for t in range(1, count):
+    chosen[: len(first)] = first
+    d2 = np.full(m, np.inf)
+    for i in first:
+        d2 = np.minimum(d2, np.sum((pts - pts[i]) ** 2, axis=1))
+    d2[first] = -np.inf  # never pick a chosen index again (matters with duplicates)
+    for t in range(len(first), count):
         nxt = int(np.argmax(d2))
         chosen[t] = nxt
         d2 = np.minimum(d2, np.sum((pts - pts[nxt]) ** 2, axis=1))

@@ -76,7 +76,7 @@ from . import attractors as att
 from .clearance import clearance_points, clearance_rows
 from .config import PlannerConfig
 from .ik import ik_velocity, plain_cholesky, plain_cholesky_on, task_deviation
-from .program_cache import cached_jit, clear_all, compile_program
+from .program_cache import abstract_signature, cached_jit, clear_all, compile_program, trace_flags
 
 RUNNING, CONVERGED, STALLED, MAX_STEPS, NUMERICAL, NO_PROGRESS = 0, 1, 2, 3, 4, 5
 REASONS = {RUNNING: "running", CONVERGED: "converged", STALLED: "stalled", MAX_STEPS: "max_steps",
@@ -189,12 +189,12 @@ def stack_problems(problems) -> Problem:
     if not problems:
         raise OptionError("stack_problems: no problems to stack")
     first = problems[0]
-    signature = _abstract_key((first.gpis, first.surface_points, first.object_points))
+    signature = abstract_signature((first.gpis, first.surface_points, first.object_points))
     for k, problem in enumerate(problems[1:], start=1):
         if problem.hand.name != first.hand.name:
             raise OptionError(f"stack_problems: problem {k} is for hand {problem.hand.name!r}, problem 0 for "
                               f"{first.hand.name!r}; stack the objects of one hand")
-        if _abstract_key((problem.gpis, problem.surface_points, problem.object_points)) != signature:
+        if abstract_signature((problem.gpis, problem.surface_points, problem.object_points)) != signature:
             raise OptionError(f"stack_problems: problem {k}'s GPIS has {np.shape(problem.surface_points)[0]} surface "
                               f"samples and {np.shape(problem.object_points)[0]} object points / another dtype than "
                               f"problem 0's ({np.shape(first.surface_points)[0]}, {np.shape(first.object_points)[0]}); "
@@ -406,13 +406,6 @@ def clear_compiled() -> None:
     jax.clear_caches()
 
 
-def _abstract_key(tree) -> tuple:
-    """Hashable structure + (shape, dtype, weak) of every leaf: what a compiled function is specialised to."""
-    leaves, treedef = jax.tree_util.tree_flatten(tree)
-    return treedef, tuple((np.shape(x), jnp.result_type(x).name, isinstance(x, (bool, int, float, complex)))
-                          for x in leaves)
-
-
 def _mesh_key(mesh) -> tuple | None:
     return None if mesh is None else (tuple(mesh.axis_names), tuple(int(d.id) for d in mesh.devices.flat))
 
@@ -423,15 +416,15 @@ def compiled_advance(states: PlannerState, problem: Problem, config: PlannerConf
     ``num_steps`` and the device ``mesh`` (None: one device; else the inputs are already placed on
     it by :func:`plan`), from a module-level cache (``compile_s`` is 0 on a hit). Call it as
     ``compiled(states, problem, config, object_index)``; any config with the same static part fits."""
-    key = (_abstract_key((states, problem, config, object_index)), int(num_steps), jax.config.jax_enable_x64,
-           str(jax.config.jax_default_matmul_precision), _mesh_key(mesh))
+    static = (int(num_steps), plain_cholesky_on())
+    key = (abstract_signature((states, problem, config, object_index)), static, trace_flags(), _mesh_key(mesh))
     compiled = _COMPILED.get(key)
     if compiled is not None:
         return compiled, 0.0
     started = time.perf_counter()
     if mesh is None:  # through the program cache: a later process need not trace it again
         compiled = compile_program("advance", lambda s, p, c, i: advance(s, p, c, int(num_steps), i),
-                                   (states, problem, config, object_index), static=(int(num_steps), plain_cholesky_on()))
+                                   (states, problem, config, object_index), static=static)
     else:
         with plain_cholesky():  # no LAPACK call that blocks the CPU devices' shared pool (planners/ik.py)
             compiled = _sharded_advance(mesh, int(num_steps), object_index is not None).lower(

@@ -215,9 +215,15 @@ def compile_program(name: str, function: Callable, args: tuple, static: tuple = 
     return Program(jax.jit(exported.call).lower(*leaves).compile(), out_trees[-1], True)
 
 
+def abstract_signature(tree) -> tuple:
+    """Hashable pytree structure + (shape, dtype, weak type) of every leaf: what a compiled function
+    is specialised to (the in-process part of a program's key)."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return treedef, tuple(_leaf_aval(x) for x in leaves)
+
+
 def _abstract_key(args: tuple, static: tuple) -> tuple:
-    leaves, treedef = jax.tree_util.tree_flatten(args)
-    return (treedef, tuple(_leaf_aval(x) for x in leaves), static, trace_flags(), _DIRECTORY)
+    return abstract_signature(args), static, trace_flags(), _DIRECTORY
 
 
 class cached_jit:  # noqa: N801 - used like jax.jit

@@ -105,3 +105,11 @@ def test_inside_test_of_the_rounds_is_the_fit_one(box):
     samples = training_samples(box, config, signed_distance=inside)
     model, _ = gp.fit(samples.points, samples.normals, config, signed_distance=inside)
     assert inside(np.asarray(model.interior)[None])[0] < 0  # the interior sample is inside the box
+
+
+def test_farthest_points_continue_from_a_chosen_start(box):
+    """``farthest_point_subsample(start=...)`` (the residual rounds' fallback) continues the same sequence."""
+    points, normals = candidate_pool(box, 40, seed=1)
+    whole = farthest_point_subsample(points, 40, seed=1, normals=normals, normal_weight=0.1)
+    resumed = farthest_point_subsample(points, 40, normals=normals, normal_weight=0.1, start=whole[:15])
+    np.testing.assert_array_equal(resumed, whole)

@@ -284,8 +284,8 @@ def _rest_postures(hand: Hand) -> np.ndarray:
     return np.stack([q_star, np.clip(0.0, lower, upper)])
 
 
-def _body_fingers(hand: Hand) -> np.ndarray:
-    """(nbody,) finger index of each body (-1: palm and bodies welded to it), as load_hand does."""
+def body_fingers(hand: Hand) -> np.ndarray:
+    """(nbody,) finger index of each body (-1: the palm and bodies welded to it), as load_hand does."""
     model = hand.mj_model
     body_finger = np.full(model.nbody, -1)
     for i, part in enumerate(hand.finger_slices):
@@ -436,7 +436,7 @@ def _build(hand: Hand):
     checked = candidates - excluded["touching_at_rest"]
     first, second = np.triu_indices(len(body), 1)
     keep = np.array([_body_pair(int(body[i]), int(body[j])) in checked for i, j in zip(first, second)], bool)
-    body_finger = _body_fingers(hand)
+    body_finger = body_fingers(hand)
     readonly = []
     for array in (offset, radius):
         array = np.array(array, float)

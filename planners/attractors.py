@@ -48,6 +48,15 @@ Beyond the paper (both off with their gains at 0, ``configs/paper.toml``):
   marginal closure). A 400-pose GPU comparison decides.
 - Spacing (:func:`spacing_push`): attractors of different fingers closer than ``spacing`` (the
   fingertip width times ``attractor_spacing``) push each other apart along the surface.
+- Follow (:func:`follow_push`, ``k_follow``): the attractors lead and the IK follows, but when a
+  finger's links meet the object on the way (the link-object clearance rows of
+  :mod:`planners.clearance` active on one of its bodies) the clearance rows and the fingertip task
+  pull against each other and the plan stalls with the tip centimetres short (Allegro x banana:
+  every pose of a 36-pose grid stopped "no progress", tips 5-45 mm from their attractors). Then the
+  attractor gives way: it slides (tangentially) a share ``k_follow`` of the way toward the finger's
+  tip per step, so the contact settles where the finger can reach with its links clear; Eq. 34 and
+  the opposition keep acting on it, and the plan is still judged at every level. A finger that is
+  not blocked, or whose tip is at its attractor, is not touched.
 - Opposed start (:func:`oppose_attractors`, ``attractor_init = "opposed"``): the pad-normal rays
   put every attractor on the face in front of its finger; with the palm facing the object that is
   one face for all fingers, and the Eq. 34 drift and the opposition bias are too slow to carry one
@@ -235,13 +244,24 @@ def spacing_push(attractors, spacing):
     return jnp.sum(overlap[..., None] * direction, axis=1)
 
 
+def follow_push(tip_pos, attractors, blocked, lagging):
+    """(n, 3) displacement of each attractor toward its fingertip, before tangent projection: ``tip -
+    attractor`` for a finger that is ``blocked`` (n,) (some link of it too close to the object:
+    :class:`planners.clearance.ClearanceRows`) and ``lagging`` (n,) (its tip not yet at the attractor), 0
+    otherwise. Times ``k_follow`` it is the share of the lag the attractor gives way per step (module
+    docstring, "Follow")."""
+    moving = (blocked & lagging)[:, None]
+    return jnp.where(moving, tip_pos - attractors, 0.0)
+
+
 def attractor_velocity(surface: gp.SurfaceDerivatives, fingertip_normal, config: PlannerConfig,
                        normal_bias=None, push=None):
     """One step of the attractor (3,) in metres: Eq. 34 (tangential) + Eq. 36 (normal, Newton).
 
     surface: the GPIS at the attractor (world units). fingertip_normal: (3,) unit, world.
     normal_bias (3,): added to Eq. 34's target normal ``-n_fin`` (:func:`opposition_bias`);
-    push (3,): a further tangential displacement (:func:`spacing_push` times ``k_spacing``).
+    push (3,): a further tangential displacement (:func:`spacing_push` times ``k_spacing``, plus
+    :func:`follow_push` times ``k_follow``).
     """
     normal = surface.normal
     tangent_projector = jnp.eye(3, dtype=normal.dtype) - jnp.outer(normal, normal)

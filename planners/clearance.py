@@ -56,7 +56,7 @@ import numpy as np
 
 from gpis_jax import gpis as gp
 from gpis_jax.safe_math import safe_norm, safe_normalize
-from hands.collision import SelfCollisionSpheres
+from hands.collision import SelfCollisionSpheres, body_fingers
 from hands.geom_depth import geom_clearance, link_geoms
 from hands.kinematics import BodyPoints, fingertip_mask, points_jacobian, points_world, pose_hand, sample_body_points
 
@@ -88,7 +88,7 @@ class ClearanceLayout(NamedTuple):
     finger pair h (finger pairs that have any checked pair). group_body: (G,) the body id of each
     object row. geoms: the non-fingertip link geoms checked against the object points
     (:func:`hands.geom_depth.link_geoms`, those on a body with a row), geom_body: (L,) the body id of
-    each of them.
+    each of them; group_finger: (G,) the finger index of each object row's body (-1: the palm).
     """
 
     object_groups: np.ndarray
@@ -97,6 +97,7 @@ class ClearanceLayout(NamedTuple):
     group_body: np.ndarray
     geoms: object
     geom_body: np.ndarray
+    group_finger: np.ndarray
 
     @property
     def group_bodies(self) -> tuple:
@@ -124,7 +125,8 @@ def clearance_layout(hand, points: BodyPoints, spheres: SelfCollisionSpheres) ->
     geoms = type(geoms)(tuple(geoms.geom[k] for k in kept), tuple(geoms.kind[k] for k in kept), geoms.size[kept])
     return ClearanceLayout(object_groups=object_groups, on_fingertip=on_fingertip, self_groups=self_groups,
                            group_body=np.asarray(bodies, int), geoms=geoms,
-                           geom_body=np.asarray([geom_body[k] for k in kept], int))
+                           geom_body=np.asarray([geom_body[k] for k in kept], int),
+                           group_finger=body_fingers(hand)[np.asarray(bodies, int)])
 
 
 def _row_weight(violation, width):
@@ -141,12 +143,15 @@ def _least_clear(distances, groups):
 class ClearanceRows(NamedTuple):
     """Weighted rows of the clearance tasks: jacobian (R, 6 + dof), target (R,) per step, and the
     violations they act on (required minus actual clearance, m; > 0: too close), object (G,) per
-    body and self (H,) per finger pair (for diagnostics and tests)."""
+    body and self (H,) per finger pair (for diagnostics and tests); finger_blocked (n,) bool: some
+    body of finger k (its fingertip body included) is closer to the object than it must be, i.e.
+    has an object row with violation > 0 (all False with the link-object task off)."""
 
     jacobian: jax.Array
     target: jax.Array
     object_violation: jax.Array
     self_violation: jax.Array
+    finger_blocked: jax.Array
 
 
 def _object_side(hand, layout: ClearanceLayout, pose, object_points, link_clearance):
@@ -180,6 +185,8 @@ def clearance_rows(hand, points: BodyPoints, spheres: SelfCollisionSpheres, gpis
     rows, targets = [], []
 
     object_violation = jnp.zeros((0,), dtype)
+    fingers = len(hand.finger_names)
+    finger_blocked = jnp.zeros((fingers,), bool)
     if config.enabled("collision_gain") and len(points.body):
         positions = points_world(pose, points.body, points.offset)
         # Pick each body's worst point by the cheap value l (scaled to metres by p_max, which is
@@ -199,6 +206,8 @@ def clearance_rows(hand, points: BodyPoints, spheres: SelfCollisionSpheres, gpis
             use = side_violation > object_violation
             object_violation = jnp.where(use, side_violation, object_violation)
             row = jnp.where(use[:, None], side_row, row)
+        owner = np.asarray(layout.group_finger)[None, :] == np.arange(fingers)[:, None]  # (n, G)
+        finger_blocked = jnp.any(jnp.asarray(owner) & (object_violation[None, :] > 0), axis=1)
         weight = config.clearance_weight * _row_weight(object_violation, config.link_clearance)
         rows.append(weight[:, None] * row)
         targets.append(weight * config.collision_gain * jnp.maximum(object_violation, 0.0))
@@ -224,5 +233,6 @@ def clearance_rows(hand, points: BodyPoints, spheres: SelfCollisionSpheres, gpis
 
     width = 6 + q.shape[0]
     if not rows:
-        return ClearanceRows(jnp.zeros((0, width), dtype), jnp.zeros((0,), dtype), object_violation, self_violation)
-    return ClearanceRows(jnp.concatenate(rows), jnp.concatenate(targets), object_violation, self_violation)
+        return ClearanceRows(jnp.zeros((0, width), dtype), jnp.zeros((0,), dtype), object_violation, self_violation,
+                             finger_blocked)
+    return ClearanceRows(jnp.concatenate(rows), jnp.concatenate(targets), object_violation, self_violation, finger_blocked)

@@ -50,10 +50,11 @@ class PlannerConfig:
     self_clearance: float = 0.002  # clearance kept between links of different fingers / the palm (m)
     attractor_spacing: float = 1.0  # attractors of different fingers keep this many fingertip widths apart (0: off, the paper)
     k_spacing: float = 0.5  # share of a spacing violation corrected per step
+    k_follow: float = 0.05  # a finger whose links are too close to the object pulls its attractor this share of the way toward its tip per step (0: off, the paper; planners/attractors.py)
     opposition_gain: float = 1.0  # attractors drift so that the contact normals oppose each other (0: off, the paper)
     opposition: str = "wrench"  # what the opposition term balances: "force" (the contact normals alone) or "wrench" (also the contacts' friction-cone wrenches, torques included: drives to force closure; planners/attractors.py)
     opposition_friction: float = 0.45  # "wrench": coefficient of friction of the planning cones (4 edges; 0: frictionless): 3/4 of [quality] friction, so a grasp the planner balances is in force closure with a margin
-    opposition_tol: float = 0.0001  # converged also needs every attractor's opposition slide below this per step (m; "wrench" only; inf: off)
+    opposition_tol: float = 0.0003  # converged also needs every attractor's opposition slide below this per step (m; "wrench" only; inf: off)
     attractor_init: str = "opposed"  # attractor start: "centre" (the paper's ray toward the interior, Fig. 4), "pad_normal" (first along the pad normal) or "opposed" (pad_normal, and the opposing finger's on the far side)
     palm_target: str = "interior"  # Eq. 23 pulls the fingertip centroid to: "centre" (the paper's cloud centre) or "interior" (the GPIS interior sample, inside even for curved objects)
     stall_steps: int = 100  # stall window: every this many steps the net motion since the last window is checked
@@ -85,7 +86,7 @@ class PlannerConfig:
         require(self.opposition_tol > 0, section, f"opposition_tol must be > 0 (inf: off), got {self.opposition_tol}")
         require(self.clearance_tol > 0, section, f"clearance_tol must be > 0 (inf: off), got {self.clearance_tol}")
         for name in ("alpha", "beta", "k_tan", "k_nml", "collision_gain", "link_clearance", "clearance_weight", "self_collision_gain",
-                     "self_clearance", "attractor_spacing", "k_spacing", "opposition_gain", "opposition_friction"):
+                     "self_clearance", "attractor_spacing", "k_spacing", "k_follow", "opposition_gain", "opposition_friction"):
             require(getattr(self, name) >= 0, section, f"{name} must be >= 0")
         for name in ("damping", "attractor_damping", "max_palm_step", "max_palm_rotation_step",
                      "max_joint_step", "max_attractor_step", "position_tol", "normal_tol_deg",
@@ -99,7 +100,7 @@ class PlannerConfig:
         require(self.compact_min_rows >= 0, section, "compact_min_rows must be >= 0 (0: automatic)")
 
 
-SWITCHED_TERMS = ("collision_gain", "self_collision_gain", "attractor_spacing", "opposition_gain", "opposition_friction")
+SWITCHED_TERMS = ("collision_gain", "self_collision_gain", "attractor_spacing", "opposition_gain", "opposition_friction", "k_follow")
 """Gains whose being > 0 switches a beyond-the-paper term (a code path) on: :meth:`PlannerConfig.enabled`
 (``opposition_friction``: friction cones in the wrench opposition instead of frictionless wrenches)."""
 _PLANNER_TRACED = tuple(f.name for f in dataclasses.fields(PlannerConfig) if type(f.default) is float)
@@ -343,7 +344,7 @@ def apply_overrides(config: Config, *, poses: int | None = None, max_steps: int 
     return config
 
 
-PAPER_METHOD = dict(collision_gain=0.0, self_collision_gain=0.0, attractor_spacing=0.0, opposition_gain=0.0, give_up_steps=0,
+PAPER_METHOD = dict(collision_gain=0.0, self_collision_gain=0.0, attractor_spacing=0.0, k_follow=0.0, opposition_gain=0.0, give_up_steps=0,
                     attractor_init="centre", palm_target="centre", object_points=0)
 """The ``[planner]`` switches that turn the improvements off: the paper's method (``configs/paper.toml``)."""
 PAPER_GRID = dict(up="polar", attempts=1)

@@ -320,6 +320,10 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
         spacing = config.attractor_spacing * fingertip_width(problem.spheres, hand)
         spread = config.k_spacing * att.spacing_push(state.attractors, spacing)
         push = spread if push is None else push + spread
+    if config.enabled("k_follow") and rows is not None:  # a blocked finger's attractor gives way (follow_push)
+        follow = config.k_follow * att.follow_push(tip_pos, state.attractors, rows.finger_blocked,
+                                                   position_error > config.position_tol)
+        push = follow if push is None else push + follow
     attractor_step = jax.vmap(lambda s, n, b, p: att.attractor_velocity(s, n, config, b, p))(
         surface, tip_normal, bias, push)
     attractors = state.attractors + attractor_step

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from planners import planner as pl
-from planners.config import PlannerConfig, QualityConfig, planner_config_leaves
+from planners.config import SWITCHED_TERMS, PlannerConfig, QualityConfig, planner_config_leaves
 from planners.quality import _epsilon_batch, epsilon_batch
 
 from made_problems import dora_sphere
@@ -20,7 +20,7 @@ from made_problems import dora_sphere
 
 CONFIG = PlannerConfig(max_steps=60)
 OTHER_GAINS = dict(alpha=0.45, beta=0.07, k_tan=0.4, k_nml=0.6, collision_gain=0.6, normal_tol_deg=12.0,
-                   position_tol=0.0025, max_joint_step=0.04, opposition_gain=0.8)
+                   position_tol=0.0025, max_joint_step=0.04, opposition_gain=0.8, k_follow=0.07)
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +32,7 @@ def test_config_pytree_splits_gains_from_static_options():
     leaves, (static, switches) = planner_config_leaves(CONFIG)
     assert all(isinstance(x, float) for x in leaves) and len(leaves) > 20
     assert CONFIG.max_steps in static and CONFIG.jacobian in static and CONFIG.attractor_init in static
-    assert switches == (True,) * 5
+    assert switches == (True,) * len(SWITCHED_TERMS)
     off = dataclasses.replace(CONFIG, collision_gain=0.0)
     assert jax.tree_util.tree_structure(off) != jax.tree_util.tree_structure(CONFIG)  # a code path: static
     assert jax.tree_util.tree_structure(dataclasses.replace(CONFIG, beta=0.3)) == jax.tree_util.tree_structure(CONFIG)

@@ -228,6 +228,76 @@ def test_spacing_push_separates_close_attractors_only():
     np.testing.assert_allclose(push[2], 0.0, atol=1e-12)
 
 
+def _first_tip_at_centre(problem, fitted, far=0.5):
+    """The palm pose (palm_pos, identity) far from the sphere, and the one that puts the first
+    finger's tip (at q*) at the sphere's centre."""
+    from hands.kinematics import fingertip_frames
+
+    hand = problem.hand
+    centre = np.asarray(fitted.model.centre)
+    palm_far = centre - np.asarray(hand.approach_axis) * far
+    tips, _ = fingertip_frames(hand, jnp.asarray(palm_far), jnp.eye(3, dtype=jnp.float64), hand.q_star)
+    return palm_far, palm_far + centre - np.asarray(tips[0])
+
+
+def test_follow_push_moves_only_blocked_lagging_attractors():
+    tips = jnp.array([[0.0, 0, 0], [0.02, 0, 0], [0.0, 0.03, 0]])
+    attractors = jnp.array([[0.0, 0, 0.01], [0.0, 0, 0], [0.0, 0, 0]])
+    push = np.asarray(att.follow_push(tips, attractors, jnp.array([True, True, False]), jnp.array([True, True, True])))
+    np.testing.assert_allclose(push, [[0, 0, -0.01], [0.02, 0, 0], [0, 0, 0]], atol=1e-12)
+    still = att.follow_push(tips, attractors, jnp.array([True, True, True]), jnp.array([False, False, False]))
+    np.testing.assert_allclose(np.asarray(still), 0.0, atol=0)
+
+
+def test_a_finger_is_blocked_exactly_when_one_of_its_bodies_is_too_close(sphere_problem):
+    """ClearanceRows.finger_blocked: all False with the hand far from the sphere; with the first
+    finger's tip at the sphere's centre, True for exactly the fingers that own a body row of positive
+    violation (body -> finger from the MuJoCo tree), the first finger among them."""
+    from hands.collision import body_fingers
+    from planners.clearance import clearance_layout
+
+    problem, fitted = sphere_problem
+    hand, config = problem.hand, Config().planner
+
+    def rows_at(palm_pos):
+        state = _state_at(problem, palm_pos, np.eye(3))
+        return clearance_rows(hand, problem.clearance_points, problem.spheres, problem.gpis,
+                              state.palm_pos, state.palm_rot, state.q, config)
+
+    far, inside = _first_tip_at_centre(problem, fitted)
+    assert not np.any(np.asarray(rows_at(far).finger_blocked))
+    rows = rows_at(inside)
+    layout = clearance_layout(hand, problem.clearance_points, problem.spheres)
+    owner = body_fingers(hand)[layout.group_body]
+    violating = np.asarray(rows.object_violation) > 0
+    expected = [bool(np.any(violating[owner == k])) for k in range(len(hand.finger_names))]
+    assert list(np.asarray(rows.finger_blocked)) == expected and expected[0]
+
+
+def test_a_blocked_finger_s_attractor_gives_way_toward_its_tip(sphere_problem):
+    """One plan_step with k_follow against k_follow = 0 (the attractor step unclipped): the
+    attractors differ by k_follow times the tangential part of (tip - attractor), for the blocked,
+    lagging fingers only."""
+    from gpis_jax import gpis as gp
+
+    problem, fitted = sphere_problem
+    hand = problem.hand
+    state = _state_at(problem, _first_tip_at_centre(problem, fitted)[1], np.eye(3))
+    base = dataclasses.replace(Config().planner, k_follow=0.0, max_attractor_step=1.0)
+    follow = dataclasses.replace(base, k_follow=0.05)
+    off, info = plan_step(state, problem, base)
+    on, _ = plan_step(state, problem, follow)
+    rows = clearance_rows(hand, problem.clearance_points, problem.spheres, problem.gpis,
+                          state.palm_pos, state.palm_rot, state.q, follow)
+    blocked = np.asarray(rows.finger_blocked) & (np.asarray(info.position_error) > follow.position_tol)
+    assert blocked.any() and not blocked.all()
+    for k in range(len(hand.finger_names)):
+        normal = np.asarray(gp.surface_derivatives(problem.gpis, state.attractors[k]).normal)
+        lag = np.asarray(info.tip_pos[k] - state.attractors[k])
+        expected = 0.05 * (lag - normal * (normal @ lag)) if blocked[k] else np.zeros(3)
+        np.testing.assert_allclose(np.asarray(on.attractors[k] - off.attractors[k]), expected, atol=1e-9)
+
+
 def test_coplanar_contacts_are_not_force_closure_and_a_symmetric_sphere_grasp_is():
     centre = jnp.zeros(3)
     face = jnp.array([[[0.01, 0.0, 0.03], [-0.01, 0.01, 0.03], [0.0, -0.01, 0.03]]])  # three on the top face

@@ -372,7 +372,8 @@ def gram_matrix(kernel, x: np.ndarray) -> np.ndarray:
         return np.asarray(_gram(jax.tree_util.tree_map(jnp.asarray, kernel), jnp.asarray(x, jnp.float64)))
 
 
-def fit(points, normals, config: GPISConfig = GPISConfig(), where: str = "point cloud", signed_distance=None):
+def fit(points, normals, config: GPISConfig = GPISConfig(), where: str = "point cloud", signed_distance=None, *,
+        padded: int | None = None):
     """Fit a GPIS to surface samples (metres, outward normals): returns ``(GPIS, FitReport)``.
 
     Validates the input on the host first (shapes, NaN/inf, zero normals, duplicates, too few
@@ -382,13 +383,23 @@ def fit(points, normals, config: GPISConfig = GPISConfig(), where: str = "point 
     :class:`~gpis_jax.mesh_distance.MeshDistance` of the object's mesh) places the interior sample
     (:func:`interior_point`) and, with ``config.normal_targets = "thickness"``, measures the thickness
     behind each sample (:func:`normal_scales`); None judges inside from the samples.
+
+    ``padded`` (>= the number of samples): the model's arrays get the shapes of a ``padded``-sample
+    fit, the extra training rows repeating the first one with weight zero, so they change no mean
+    prediction and fits of different sample counts share one compiled Gram and one compiled
+    evaluation (the residual sampling's rounds, :mod:`gpis_jax.residual_samples`). Such a model
+    predicts the mean (Eq. 5) only: it carries no LU factors of Eq. 6 (a (1, 1) placeholder).
     """
     samples, info = validate_samples(
         points, normals, min_points=config.min_points, duplicate_tol=config.duplicate_tol, where=where
     )
     x, y, centre, p_max, interior = training_set(samples, config.interior, signed_distance, config.normal_targets)
     kernel = make_kernel(config, x)
-    gram = gram_matrix(kernel, x)
+    if padded is not None and padded < len(samples.points):
+        raise OptionError(f"{where}: padded = {padded} is fewer than the {len(samples.points)} samples")
+    filler = np.repeat(x[:1], 0 if padded is None else padded - len(samples.points), axis=0)
+    train_x = np.concatenate([x, filler])
+    gram = gram_matrix(kernel, train_x)[: 4 * len(x), : 4 * len(x)]  # the filler rows' part is never used
     system = gram + config.noise_variance * np.eye(len(gram))
     eigenvalues = np.linalg.eigvalsh(0.5 * (system + system.T))
     condition = float(np.abs(eigenvalues).max() / max(np.abs(eigenvalues).min(), 1e-300))
@@ -402,9 +413,13 @@ def fit(points, normals, config: GPISConfig = GPISConfig(), where: str = "point 
     weights = scipy.linalg.lu_solve((lu, pivots), targets)
     fitted = gram @ weights
     residual = (fitted - targets).reshape(-1, 4)[: len(samples.points)]
+    if len(filler):
+        weights = np.concatenate([weights, np.zeros(4 * len(filler))])
+    if padded is not None:
+        lu, pivots = np.zeros((1, 1)), np.zeros(1, np.int32)
     model = GPIS(
         kernel=kernel,
-        train_x=x,
+        train_x=train_x,
         weights=weights,
         lu=lu,
         pivots=pivots.astype(np.int32),

@@ -15,7 +15,8 @@ the fit's normal error at every candidate (the same dense pool the farthest poin
 weighted random points of the mesh, or the cloud itself), add the worst candidates, no two closer
 than half the samples' median spacing, and refit; about ``residual_rounds`` rounds until ``count``
 (more where the spacing rule leaves a round short; where no candidate is left, or a round's fit
-gives no finite error, the rest continue the farthest-point sampling). The
+fails or gives no finite error, the rest continue the farthest-point sampling). Each round's fit is
+:func:`gpis_jax.gpis.fit` itself, padded to ``count`` samples. The
 sample count, the training-set rules (Eq. 9-12) and the fit are unchanged, so the model is an
 ordinary :class:`~gpis_jax.gpis.GPIS` of the same size: only where its samples sit differs.
 
@@ -33,10 +34,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.linalg
 import scipy.spatial
 
 from . import gpis as gp
+from .errors import PointCloudError
 from .safe_math import angle_between
 from .samples import SurfaceSamples, farthest_point_subsample, validate_samples
 
@@ -58,24 +59,6 @@ def normal_errors(model: gp.GPIS, points: np.ndarray, normals: np.ndarray) -> np
     normals = np.concatenate([normals, np.repeat(normals[:1], pad, axis=0)])
     return np.concatenate([np.asarray(_chunk_errors(model, jnp.asarray(points[i:i + CHUNK]), jnp.asarray(normals[i:i + CHUNK])))
                            for i in range(0, len(points), CHUNK)])[:k]
-
-
-def _padded_fit(points, normals, config: gp.GPISConfig, signed_distance, padded: int) -> gp.GPIS:
-    """A GPIS of ``points`` (k <= ``padded`` surface samples) whose arrays have the shapes of a
-    ``padded``-sample fit: the extra training rows repeat the first one with weight zero, so they
-    change no prediction and every round reuses one compiled Gram and one compiled evaluation."""
-    x, y, centre, p_max, interior = gp.training_set(SurfaceSamples(points, normals), config.interior,
-                                                    signed_distance, config.normal_targets)
-    filler = np.repeat(x[:1], padded - len(points), axis=0)
-    x_padded = np.concatenate([x, filler])
-    kernel = gp.make_kernel(config, x)
-    gram = gp.gram_matrix(kernel, x_padded)[: 4 * len(x), : 4 * len(x)]
-    weights = scipy.linalg.solve(gram + config.noise_variance * np.eye(len(gram)), y.reshape(-1))
-    weights = np.concatenate([weights, np.zeros(4 * len(filler))])
-    unused = np.zeros((1, 1))  # Eq. 6's LU factors: not needed for the mean
-    return jax.tree_util.tree_map(jnp.asarray, gp.GPIS(
-        kernel=kernel, train_x=x_padded, weights=weights, lu=unused, pivots=np.zeros(1, np.int32),
-        centre=centre, scale=np.float64(p_max), interior=interior, num_surface=np.int32(len(points))))
 
 
 def _spread_worst(score, points, chosen, take: int, radius: float) -> list[int]:
@@ -125,8 +108,11 @@ def residual_samples(pool_points, pool_normals, count: int, config: gp.GPISConfi
     per_round = -(-(count - len(chosen)) // max(config.residual_rounds, 1))
     with gp.float64_scope():
         while len(chosen) < count:
-            model = _padded_fit(pool_points[chosen], pool_normals[chosen], config, signed_distance, count)
-            errors = normal_errors(model, pool_points, pool_normals)
+            try:  # padded to ``count`` samples: every round reuses one compiled Gram and evaluation
+                model, _ = gp.fit(pool_points[chosen], pool_normals[chosen], config, where, signed_distance, padded=count)
+                errors = normal_errors(model, pool_points, pool_normals)
+            except PointCloudError:  # a degenerate round (singular Gram, duplicates): no residual to go by
+                errors = np.full(len(pool_points), np.nan)
             radius = 0.5 * median_spacing(pool_points[chosen])
             new = _spread_worst(np.nan_to_num(errors, nan=np.pi), pool_points, chosen,
                                 min(per_round, count - len(chosen)), radius)

@@ -8,7 +8,7 @@ import pytest
 
 from gpis_jax import gpis as gp
 from gpis_jax import residual_samples as rs
-from gpis_jax.errors import ConfigError
+from gpis_jax.errors import ConfigError, OptionError
 from gpis_jax.fidelity import fidelity
 from gpis_jax.objects import candidate_pool, dense_samples, load_object
 from gpis_jax.pipeline import fit_object, inside_test, training_samples
@@ -22,14 +22,18 @@ def box():
 
 
 def test_padded_fit_predicts_as_the_ordinary_fit(box):
-    """The rounds' fits carry zero-weight filler rows so that one compiled program serves every round;
-    they must predict what :func:`gpis_jax.gpis.fit` of the same samples predicts (float64)."""
+    """``fit(..., padded=)`` (the rounds' fits) carries zero-weight filler rows so that one compiled
+    program serves every round; it must predict what the unpadded fit of the same samples predicts
+    (float64), and report the same fit; fewer rows than samples is an error."""
     with gp.float64_scope():
         config = gp.GPISConfig(interior="deepest")
         points, normals = candidate_pool(box, 60, seed=0)
         idx = farthest_point_subsample(points, 40, seed=0)
-        padded = rs._padded_fit(points[idx], normals[idx], config, None, padded=60)
-        plain, _ = gp.fit(points[idx], normals[idx], config)
+        padded, padded_report = gp.fit(points[idx], normals[idx], config, padded=60)
+        plain, plain_report = gp.fit(points[idx], normals[idx], config)
+        assert padded_report == plain_report
+        with pytest.raises(OptionError, match="padded = 30"):
+            gp.fit(points[idx], normals[idx], config, padded=30)
         assert padded.train_x.shape == (60 + 15, 3) and int(padded.num_surface) == 40
         queries = points[::97]
         for p in queries:
@@ -113,3 +117,18 @@ def test_farthest_points_continue_from_a_chosen_start(box):
     whole = farthest_point_subsample(points, 40, seed=1, normals=normals, normal_weight=0.1)
     resumed = farthest_point_subsample(points, 40, normals=normals, normal_weight=0.1, start=whole[:15])
     np.testing.assert_array_equal(resumed, whole)
+
+
+def test_a_failed_round_fit_continues_the_farthest_points(box, monkeypatch):
+    """A round whose fit fails (here every fit: a singular Gram) has no residual to go by: the rest of
+    the samples continue the farthest-point sequence from the chosen start."""
+    from gpis_jax.errors import PointCloudError
+
+    def singular(*args, **kwargs):
+        raise PointCloudError("the GPIS Gram matrix is singular")
+
+    config = gp.GPISConfig(sampling="residual", residual_start=0.5, residual_rounds=3)
+    points, normals = candidate_pool(box, 40, seed=2)
+    monkeypatch.setattr(rs.gp, "fit", singular)
+    samples = rs.residual_samples(points, normals, 40, config, seed=2)
+    np.testing.assert_array_equal(samples.points, points[farthest_point_subsample(points, 40, seed=2)])

@@ -49,18 +49,23 @@ from hands.kinematics import finger_fk
 from hands.se3 import look_at_rotation, so3_exp
 
 from .config import GridConfig
+from .program_cache import cached_jit
 
 
 ISOTROPY_RATIO = 1.1  # "narrow": keep e_phi where the projected principal variances differ by less
 
-_finger_fk = jax.jit(finger_fk)  # module level: compiled once per hand structure, not per call
+# module level, through the program cache: compiled once per hand structure, and traced once per
+# structure and machine rather than once per process (a warm 2-core CPU process spent 2.4 s on it)
+_finger_fk = cached_jit("finger_fk", finger_fk)
 
 
-@jax.jit
-def _orientations(direction, up, approach_palm, up_palm, roll):
+def _orientations_fn(direction, up, approach_palm, up_palm, roll):
     """(B, 3, 3) palm rotations facing ``-direction`` (B, 3) with the palm up axis toward ``up`` (B, 3),
     then turned by ``roll`` (3, 3) about the palm's own approach axis (palm frame)."""
     return jax.vmap(lambda d, u: look_at_rotation(-d, u, approach_palm, up_palm) @ roll)(direction, up)
+
+
+_orientations = cached_jit("palm_orientations", _orientations_fn)
 
 
 def narrow_up(surface_points, centre, direction, polar_up):

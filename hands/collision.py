@@ -171,18 +171,20 @@ def _box_cells(half, constraints=()) -> tuple[int, int, int]:
     limits = CLEARANCE_SHARE * np.array([d for _, d in constraints], float)
     area = np.array([half[1] * half[2], half[0] * half[2], half[0] * half[1]])
     weight = area / area.sum()
-    best, best_key = (1, 1, 1), np.inf
-    for cells in itertools.product(range(1, MAX_CELLS_PER_AXIS + 1), repeat=3):
-        count = int(np.prod(cells))
-        if count > MAX_SPHERES_PER_BOX:
-            continue
-        radius, bulge = box_bulges(half, cells)
-        reach = radius - directions @ (half / np.asarray(cells, float))
-        excess = float(np.sum(np.maximum(reach - limits, 0.0)))
-        key = float(weight @ bulge) + SPHERE_COST_M * count + EXCESS_COST * excess
+    grids = np.array(list(itertools.product(range(1, MAX_CELLS_PER_AXIS + 1), repeat=3)))  # (G, 3), product order
+    counts = np.prod(grids, axis=1)
+    grids, counts = grids[counts <= MAX_SPHERES_PER_BOX], counts[counts <= MAX_SPHERES_PER_BOX]
+    cell_half = half / grids  # (G, 3); box_bulges of every grid at once
+    radius = np.linalg.norm(cell_half, axis=1)
+    bulge = radius[:, None] - cell_half
+    reach = radius[:, None] - cell_half @ directions.T  # (G, C)
+    excess = np.sum(np.maximum(reach - limits, 0.0), axis=1)
+    keys = bulge @ weight + SPHERE_COST_M * counts + EXCESS_COST * excess
+    best, best_key = 0, np.inf
+    for k, key in enumerate(keys.tolist()):  # the first grid that no later one beats by 1e-12
         if key < best_key - 1e-12:
-            best, best_key = cells, key
-    return best
+            best, best_key = k, key
+    return tuple(int(c) for c in grids[best])
 
 
 def _box_spheres(half, centre=None, constraints=()):

@@ -64,7 +64,7 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-OUTCOMES = ("reason", "steps", "feasible", "converged")
+OUTCOMES = ("reason", "steps", "feasible", "converged", "attempt")
 NUMBERS = ("q", "palm_pos", "palm_rot", "attractors", "quality")
 
 
@@ -94,8 +94,10 @@ def _assert_same_plans(one: dict, other: dict, where: str, max_flips: int = 1) -
     on a pose next to a flipped one: batch sizes vectorise differently, see planners/batching.py); a pose
     mixed up with another differs by a palm position of centimetres and angles of tenths of a radian. The flips: a pose that ends right at a stopping threshold can end converged in one
     run and stalled in the other from the same rounding (measured: 1 of these 32 poses with the
-    default 0.5 mm fingertip clearance, none with 1.5 mm), so the runs are identical up to float
-    rounding, not bit for bit (README, "Many objects")."""
+    default 0.5 mm fingertip clearance, none with 1.5 mm), and a pose whose attempts (palm rolls) found
+    symmetric grasps of nearly equal epsilon on the sphere can keep another attempt (``attempt`` is an
+    outcome: measured 2026-12-25, 1 of these 32 poses, palm 4 cm elsewhere, every other outcome equal),
+    so the runs are identical up to float rounding, not bit for bit (README, "Many objects")."""
     same = np.ones(np.shape(one["reason"]), bool)
     for field in OUTCOMES:
         same &= np.asarray(one[field] == other[field])

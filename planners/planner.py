@@ -7,7 +7,8 @@ One planning step for ONE initial palm pose (Sec. III-D3, Fig. 6):
 3. the task deviation ``dO`` (Eq. 16-17) between fingertips and attractors, with ``n* = -n_att``;
 4. termination test (below); a finished pose is frozen as it is;
 5. hand update ``U`` by the IK of Eq. 21 (``ik.ik_velocity``) and attractor update by Eq. 34 + 36
-   (``attractors.attractor_velocity``), both computed from the same state and applied together;
+   (``attractors.attractor_velocity``; beyond the paper plus the opposition, spacing and follow pushes
+   of ``planners.attractors``), both computed from the same state and applied together;
    the palm pose is integrated on SE(3) and the joints are clipped into their limits.
 
 Termination, recorded per pose as ``reason``: ``CONVERGED`` (every finger within ``position_tol``

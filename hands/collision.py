@@ -70,7 +70,7 @@ import numpy as np
 from gpis_jax.errors import HandSpecError, OptionError
 from gpis_jax.safe_math import safe_norm
 
-from .kinematics import Hand, _subtree, forward
+from .kinematics import Hand, body_fingers, forward
 
 CAPSULE_SPACING = 0.5  # neighbouring capsule spheres at most this many radii apart
 CAPSULE_TOLERANCE = 1 - np.sqrt(1 - (CAPSULE_SPACING / 2) ** 2)  # waist depth / r (< 0.032)
@@ -148,13 +148,14 @@ def _segment_spheres(radius: float, half_length: float):
 def box_bulges(half, cells) -> tuple[float, np.ndarray]:
     """Radius ``R`` and per-axis face bulges ``e_i = R - s_i`` (3,) of a box grid cover (m).
 
-    ``half``: (3,) box half-extents; ``cells``: (3,) grid cells per axis; ``s_i = half_i / cells_i``.
+    ``half``: (3,) box half-extents; ``cells``: (3,) grid cells per axis, or (G, 3) for G grids at once
+    (then ``R`` (G,) and the bulges (G, 3)); ``s_i = half_i / cells_i``.
     Along a unit direction ``u`` (box frame) the union reaches ``R - sum_i s_i |u_i|`` further
     than the box (the difference of their support functions; ``e_i`` for ``u`` = axis i).
     """
     cell_half = np.asarray(half, float) / np.asarray(cells, float)
-    radius = float(np.linalg.norm(cell_half))
-    return radius, radius - cell_half
+    radius = np.linalg.norm(cell_half, axis=-1)
+    return (float(radius) if radius.ndim == 0 else radius), np.expand_dims(radius, -1) - cell_half
 
 
 def _box_cells(half, constraints=()) -> tuple[int, int, int]:
@@ -174,10 +175,8 @@ def _box_cells(half, constraints=()) -> tuple[int, int, int]:
     grids = np.array(list(itertools.product(range(1, MAX_CELLS_PER_AXIS + 1), repeat=3)))  # (G, 3), product order
     counts = np.prod(grids, axis=1)
     grids, counts = grids[counts <= MAX_SPHERES_PER_BOX], counts[counts <= MAX_SPHERES_PER_BOX]
-    cell_half = half / grids  # (G, 3); box_bulges of every grid at once
-    radius = np.linalg.norm(cell_half, axis=1)
-    bulge = radius[:, None] - cell_half
-    reach = radius[:, None] - cell_half @ directions.T  # (G, C)
+    radius, bulge = box_bulges(half, grids)  # (G,), (G, 3): every grid at once
+    reach = radius[:, None] - (half / grids) @ directions.T  # (G, C)
     excess = np.sum(np.maximum(reach - limits, 0.0), axis=1)
     keys = bulge @ weight + SPHERE_COST_M * counts + EXCESS_COST * excess
     best, best_key = 0, np.inf
@@ -284,16 +283,6 @@ def _rest_postures(hand: Hand) -> np.ndarray:
     upper = hand.mj_model.jnt_range[np.asarray(hand.joint_ids), 1]
     q_star = np.round(np.asarray(hand.q_star, float), 6)  # undo float32 storage when x64 is off
     return np.stack([q_star, np.clip(0.0, lower, upper)])
-
-
-def body_fingers(hand: Hand) -> np.ndarray:
-    """(nbody,) finger index of each body (-1: the palm and bodies welded to it), as load_hand does."""
-    model = hand.mj_model
-    body_finger = np.full(model.nbody, -1)
-    for i, part in enumerate(hand.finger_slices):
-        first = hand.joint_ids[part.start]
-        body_finger[list(_subtree(model, int(model.jnt_bodyid[first])))] = i
-    return body_finger
 
 
 # ------------------------------------------------------------------------------------- building

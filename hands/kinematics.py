@@ -249,6 +249,21 @@ def _subtree(model: mujoco.MjModel, root: int) -> set[int]:
     return inside
 
 
+def _finger_of_body(model: mujoco.MjModel, first_joints) -> np.ndarray:
+    """(nbody,) index of the finger whose first joint (``first_joints``: one MuJoCo joint id per finger)
+    moves each body, -1 for the palm and the bodies welded to it."""
+    body_finger = np.full(model.nbody, -1)
+    for i, joint in enumerate(first_joints):
+        body_finger[list(_subtree(model, int(model.jnt_bodyid[joint])))] = i
+    return body_finger
+
+
+def body_fingers(hand: "Hand") -> np.ndarray:
+    """(nbody,) finger index of each body of ``hand`` (-1: the palm and bodies welded to it), the map
+    behind ``Hand.link_point_finger``."""
+    return _finger_of_body(hand.mj_model, [hand.joint_ids[part.start] for part in hand.finger_slices])
+
+
 def load_hand(name_or_path, *, link_point_spacing: float = DEFAULT_LINK_POINT_SPACING,
               max_points_per_geom: int = DEFAULT_MAX_POINTS_PER_GEOM) -> Hand:
     """Load a built-in hand (``"dora"``, ``"allegro"``, ``"leap"``) or a spec TOML path.
@@ -286,10 +301,8 @@ def _load_hand_cached(spec_path: str, stamps, link_point_spacing, max_points_per
 
     offsets, point_body = _link_points(model, link_point_spacing, max_points_per_geom)
     is_tip = tuple(bool(t) for t in fingertip_mask(model, tip_bodies, point_body))
-    body_finger = np.full(model.nbody, -1)
-    for i, finger in enumerate(spec.fingers):
-        first = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, finger.joints[0])
-        body_finger[list(_subtree(model, int(model.jnt_bodyid[first])))] = i
+    body_finger = _finger_of_body(model, [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, finger.joints[0])
+                                          for finger in spec.fingers])
     try:
         # this process's own first device: under jax.distributed, jax.devices()[0] (MJX's default) may
         # belong to another host, and arrays there cannot be read here

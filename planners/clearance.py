@@ -56,9 +56,10 @@ import numpy as np
 
 from gpis_jax import gpis as gp
 from gpis_jax.safe_math import safe_norm, safe_normalize
-from hands.collision import SelfCollisionSpheres, body_fingers
+from hands.collision import SelfCollisionSpheres
 from hands.geom_depth import geom_clearance, link_geoms
-from hands.kinematics import BodyPoints, fingertip_mask, points_jacobian, points_world, pose_hand, sample_body_points
+from hands.kinematics import (BodyPoints, body_fingers, fingertip_mask, points_jacobian, points_world, pose_hand,
+                              sample_body_points)
 
 from .config import PlannerConfig
 

@@ -253,7 +253,7 @@ def test_a_finger_is_blocked_exactly_when_one_of_its_bodies_is_too_close(sphere_
     """ClearanceRows.finger_blocked: all False with the hand far from the sphere; with the first
     finger's tip at the sphere's centre, True for exactly the fingers that own a body row of positive
     violation (body -> finger from the MuJoCo tree), the first finger among them."""
-    from hands.collision import body_fingers
+    from hands.kinematics import body_fingers
     from planners.clearance import clearance_layout
 
     problem, fitted = sphere_problem

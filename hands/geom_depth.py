@@ -105,7 +105,10 @@ def geom_clearance(geoms: LinkGeoms, data, points_palm) -> GeomClearance:
         ids = np.asarray(geoms.geom)[members]
         sizes = jnp.asarray(geoms.size[members], dtype)
         rots = data.geom_xmat[ids]  # (Gk, 3, 3)
-        local = jnp.einsum("gmi,gij->gmj", points_palm[None] - data.geom_xpos[ids][:, None, :], rots)  # x_local = R^T (x - c)
+        offset = points_palm[None] - data.geom_xpos[ids][:, None, :]  # (Gk, M, 3)
+        # x_local = R^T (x - c), as three broadcast products: elementwise work that fuses with the
+        # distance below (a batched 3 x 3 matrix product per geom ran ~10x slower on the CPU)
+        local = sum(offset[:, :, i, None] * rots[:, None, i, :] for i in range(3))
         distance = jax.vmap(lambda size, x, kind=kind: geom_signed_distance(kind, size, x))(sizes, local)  # (Gk, M)
         pick = jnp.argmin(distance, axis=1)
         nearest = jnp.take_along_axis(local, pick[:, None, None], axis=1)[:, 0]  # (Gk, 3)

@@ -425,7 +425,10 @@ def _point_blocks(hand: Hand, data, body, points_palm):
     # MJX stacks jointless bodies' (empty) anchors in the default float dtype: cast back
     axis, anchor = data.xaxis[joints].astype(dtype), data.xanchor[joints].astype(dtype)
     linear = jnp.cross(axis[None], points_palm[:, None, :] - anchor[None])  # (P, dof, 3)
-    mask = jnp.asarray(body_joint_mask(hand)[np.asarray(body)], dtype)  # (P, dof)
+    if isinstance(body, jax.Array):  # traced body ids (e.g. the pair a clearance row picked)
+        mask = jnp.asarray(body_joint_mask(hand), dtype)[body]
+    else:
+        mask = jnp.asarray(body_joint_mask(hand)[np.asarray(body)], dtype)  # (P, dof)
     return jnp.swapaxes(linear * mask[:, :, None], 1, 2)
 
 
@@ -463,7 +466,7 @@ def pose_hand(hand: Hand, palm_pos, palm_rot, q) -> HandPose:
 
 
 def _points_palm(pose: HandPose, body, offset):
-    body = np.asarray(body)
+    body = body if isinstance(body, jax.Array) else np.asarray(body)
     data = pose.data
     return data.xpos[body] + jnp.einsum("pij,pj->pi", data.xmat[body], jnp.asarray(offset, data.xpos.dtype))
 

@@ -16,7 +16,10 @@ Link-object rows (one per hand body with points). Point k has the clearance ``d_
 ``sd`` the GPIS first-order signed distance (:func:`gpis_jax.gpis.signed_distance`) and the outward
 unit normal ``n_k`` (the GP's gradient direction), and must keep ``c_k`` (``link_clearance``, or
 ``tip_clearance`` on a fingertip body). A body's row uses its point of largest violation
-``c_k - d_k``: ``n_k^T J_k U`` with ``J_k`` the (3, 6 + dof) point Jacobian
+``c_k - d_k``, found by ranking the body's points by ``l`` looked up in the object's value lattice
+(:mod:`gpis_jax.value_grid`, computed once per object; the exact mean at every point cost one kernel
+term per training input and was 70 % of a planning step on the 2-core CPU, Allegro: 564 points) and
+measured exactly (the posterior mean) at the point picked: ``n_k^T J_k U`` with ``J_k`` the (3, 6 + dof) point Jacobian
 (:func:`hands.kinematics.points_and_jacobian`), asked to equal ``gain * (c_k - d_k)`` when the point
 is closer than ``c_k`` (pushing it out) and 0 otherwise (no approach); the row's weight ramps from 0
 at ``c_k + link_clearance`` to ``clearance_weight`` at ``c_k``, so rows switch on smoothly, and a
@@ -56,6 +59,7 @@ import numpy as np
 
 from gpis_jax import gpis as gp
 from gpis_jax.safe_math import safe_norm, safe_normalize
+from gpis_jax.value_grid import ValueGrid, grid_value
 from hands.collision import SelfCollisionSpheres
 from hands.geom_depth import geom_clearance, link_geoms
 from hands.kinematics import (BodyPoints, body_fingers, fingertip_mask, points_jacobian, points_world, pose_hand,
@@ -135,10 +139,24 @@ def _row_weight(violation, width):
     return jnp.clip((violation + width) / jnp.maximum(width, 1e-9), 0.0, 1.0)
 
 
+def _member_table(groups: np.ndarray):
+    """Host side: ``(members (G, K) int, valid (G, K) bool)``, the indices of each group's members (rows
+    of ``groups`` (G, M) bool) in ascending order, padded to the largest group's size K."""
+    lists = [np.flatnonzero(row) for row in np.asarray(groups, bool)]
+    width = max([len(members) for members in lists] + [1])
+    members = np.zeros((len(lists), width), np.int32)
+    valid = np.zeros((len(lists), width), bool)
+    for g, indices in enumerate(lists):
+        members[g, : len(indices)], valid[g, : len(indices)] = indices, True
+    return members, valid
+
+
 def _least_clear(distances, groups):
-    """Per group (rows of ``groups`` (G, M) bool), the index of its smallest entry of ``distances`` (M,)."""
-    masked = jnp.where(jnp.asarray(groups), distances[None, :], jnp.inf)
-    return jnp.argmin(masked, axis=1)
+    """Per group (rows of ``groups`` (G, M) bool, static), the index of its smallest entry of ``distances``
+    (M,) (the first of equals); reads only each group's own entries (a (G, K) table, K the largest group)."""
+    members, valid = _member_table(groups)
+    masked = jnp.where(jnp.asarray(valid), distances[members], jnp.inf)
+    return jnp.asarray(members)[np.arange(len(members)), jnp.argmin(masked, axis=1)]
 
 
 class ClearanceRows(NamedTuple):
@@ -174,12 +192,14 @@ def _object_side(hand, layout: ClearanceLayout, pose, object_points, link_cleara
 
 
 def clearance_rows(hand, points: BodyPoints, spheres: SelfCollisionSpheres, gpis: gp.GPIS, palm_pos, palm_rot, q,
-                   config: PlannerConfig, object_points=None, pose=None) -> ClearanceRows:
+                   config: PlannerConfig, object_points=None, pose=None, value_grid: ValueGrid | None = None) -> ClearanceRows:
     """The link-object and link-link rows (module docstring) for ONE pose; zero rows when inactive.
     ``object_points`` (M, 3), world frame, m: the object's surface samples of the object-side
     candidates (None or M = 0: link points alone). ``pose``: the
     :class:`hands.kinematics.HandPose` at (palm_pos, palm_rot, q) when the caller already has it
-    (the planning step: one forward-kinematics pass), else computed here."""
+    (the planning step: one forward-kinematics pass), else computed here. ``value_grid``: the
+    object's :class:`gpis_jax.value_grid.ValueGrid`, which ranks the points (module docstring,
+    "Geometry"); None: the exact posterior mean at every point (one kernel term per training input each)."""
     layout = clearance_layout(hand, points, spheres)
     pose = pose_hand(hand, palm_pos, palm_rot, q) if pose is None else pose
     dtype = pose.palm_pos.dtype
@@ -192,7 +212,10 @@ def clearance_rows(hand, points: BodyPoints, spheres: SelfCollisionSpheres, gpis
         positions = points_world(pose, points.body, points.offset)
         # Pick each body's worst point by the cheap value l (scaled to metres by p_max, which is
         # what |dl/dp| is on the surface), then take the exact first-order distance and normal there.
-        values = jax.vmap(lambda x: gp.value(gpis, x))(positions) * gpis.scale
+        if value_grid is None:
+            values = jax.vmap(lambda x: gp.value(gpis, x))(positions) * gpis.scale
+        else:
+            values = jax.vmap(lambda x: grid_value(value_grid, gpis, x))(positions) * gpis.scale
         required = jnp.where(jnp.asarray(layout.on_fingertip), config.tip_clearance, config.link_clearance)
         pick = _least_clear(values - required, layout.object_groups)
         means = jax.vmap(lambda x: gp.mean(gpis, x))(positions[pick])  # (G, 4)
@@ -225,8 +248,10 @@ def clearance_rows(hand, points: BodyPoints, spheres: SelfCollisionSpheres, gpis
         self_violation = config.self_clearance - distance[pick]
         direction = safe_normalize(offset[pick])
         chosen = jnp.asarray(pairs)[pick]  # (H, 2) sphere indices
-        jacobians = points_jacobian(hand, pose, spheres.body, spheres.offset)  # (S, 3, 6 + dof)
-        relative = jacobians[chosen[:, 0]] - jacobians[chosen[:, 1]]  # (H, 3, 6 + dof)
+        ends = chosen.reshape(-1)  # the picked pairs' spheres: their Jacobians alone
+        jacobians = points_jacobian(hand, pose, jnp.asarray(spheres.body)[ends],
+                                    jnp.asarray(spheres.offset, dtype)[ends]).reshape(chosen.shape + (3, -1))
+        relative = jacobians[:, 0] - jacobians[:, 1]  # (H, 3, 6 + dof)
         row = jnp.einsum("hi,hij->hj", direction, relative)
         weight = config.clearance_weight * _row_weight(self_violation, config.self_clearance)
         rows.append(weight[:, None] * row)

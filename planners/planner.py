@@ -68,6 +68,7 @@ from gpis_jax import gpis as gp
 from gpis_jax.errors import OptionError
 from gpis_jax.precision import cast_floating, full_precision
 from gpis_jax.safe_math import angle_between, safe_norm
+from gpis_jax.value_grid import ValueGrid, value_grid
 from hands.collision import SelfCollisionSpheres, build_self_collision
 from hands.kinematics import (BodyPoints, fingertip_frames, fingertip_frames_and_jacobian, fingertip_mask, pose_fingertip_frames_and_jacobian,
                               pose_hand)
@@ -160,7 +161,8 @@ class Problem(NamedTuple):
     spheres: the hand's :class:`hands.collision.SelfCollisionSpheres` (link-link clearance);
     object_points: (M, 3) m, world: surface samples of the object that the link-object clearance
     task keeps out of the non-fingertip link geoms (``[planner] object_points``,
-    :mod:`planners.clearance`; M = 0: off).
+    :mod:`planners.clearance`; M = 0: off); value_grid: the GPIS's :class:`gpis_jax.value_grid.ValueGrid`,
+    which ranks the clearance points of each body (None: the exact GPIS at every point).
     """
 
     hand: object
@@ -169,15 +171,18 @@ class Problem(NamedTuple):
     clearance_points: BodyPoints
     spheres: SelfCollisionSpheres
     object_points: jax.Array
+    value_grid: ValueGrid | None = None
 
 
 def make_problem(hand, gpis: gp.GPIS, surface_points, dtype=jnp.float32, object_points=None) -> Problem:
     """A :class:`Problem` with every floating array (hand limits and axes, GPIS, samples) in ``dtype``;
-    ``object_points`` (M, 3) world, m (None: none, the clearance task checks link points alone)."""
+    ``object_points`` (M, 3) world, m (None: none, the clearance task checks link points alone); the
+    value lattice is computed from the GPIS in ``dtype``."""
     object_points = np.zeros((0, 3)) if object_points is None else np.asarray(object_points, float).reshape(-1, 3)
+    gpis = cast_floating(gpis, dtype)
     return cast_floating(Problem(hand=hand, gpis=gpis, surface_points=np.asarray(surface_points),
                                  clearance_points=clearance_points(hand), spheres=build_self_collision(hand),
-                                 object_points=object_points), dtype)
+                                 object_points=object_points, value_grid=value_grid(gpis)), dtype)
 
 
 def stack_problems(problems) -> Problem:
@@ -190,19 +195,19 @@ def stack_problems(problems) -> Problem:
     if not problems:
         raise OptionError("stack_problems: no problems to stack")
     first = problems[0]
-    signature = abstract_signature((first.gpis, first.surface_points, first.object_points))
+    signature = abstract_signature((first.gpis, first.surface_points, first.object_points, first.value_grid))
     for k, problem in enumerate(problems[1:], start=1):
         if problem.hand.name != first.hand.name:
             raise OptionError(f"stack_problems: problem {k} is for hand {problem.hand.name!r}, problem 0 for "
                               f"{first.hand.name!r}; stack the objects of one hand")
-        if abstract_signature((problem.gpis, problem.surface_points, problem.object_points)) != signature:
+        if abstract_signature((problem.gpis, problem.surface_points, problem.object_points, problem.value_grid)) != signature:
             raise OptionError(f"stack_problems: problem {k}'s GPIS has {np.shape(problem.surface_points)[0]} surface "
                               f"samples and {np.shape(problem.object_points)[0]} object points / another dtype than "
                               f"problem 0's ({np.shape(first.surface_points)[0]}, {np.shape(first.object_points)[0]}); "
                               "only problems of one training size and object-point count stack")
     stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves),
-                                     *[(p.gpis, p.surface_points, p.object_points) for p in problems])
-    return first._replace(gpis=stacked[0], surface_points=stacked[1], object_points=stacked[2])
+                                     *[(p.gpis, p.surface_points, p.object_points, p.value_grid) for p in problems])
+    return first._replace(gpis=stacked[0], surface_points=stacked[1], object_points=stacked[2], value_grid=stacked[3])
 
 
 def is_stacked(problem: Problem) -> bool:
@@ -212,8 +217,9 @@ def is_stacked(problem: Problem) -> bool:
 
 def select_problem(problem: Problem, k) -> Problem:
     """Object ``k`` (an int or a traced index) of a stacked problem, as a one-object :class:`Problem`."""
-    return problem._replace(gpis=jax.tree_util.tree_map(lambda leaf: leaf[k], problem.gpis),
-                            surface_points=problem.surface_points[k], object_points=problem.object_points[k])
+    pick = lambda tree: jax.tree_util.tree_map(lambda leaf: leaf[k], tree)  # noqa: E731
+    return problem._replace(gpis=pick(problem.gpis), surface_points=problem.surface_points[k],
+                            object_points=problem.object_points[k], value_grid=pick(problem.value_grid))
 
 
 def _per_pose(function, problem: Problem, object_index):
@@ -294,7 +300,7 @@ def plan_step(state: PlannerState, problem: Problem, config: PlannerConfig):
     rows = None
     if config.enabled("collision_gain") or config.enabled("self_collision_gain"):
         rows = clearance_rows(hand, problem.clearance_points, problem.spheres, gpis, state.palm_pos, state.palm_rot, state.q, config,
-                              problem.object_points, pose=pose)
+                              problem.object_points, pose=pose, value_grid=problem.value_grid)
         if rows.object_violation.shape[0]:  # beyond the paper: the links must be clear too (clearance_tol)
             converged = converged & jnp.all(rows.object_violation < config.clearance_tol)
             residual = jnp.maximum(residual, jnp.max(rows.object_violation) / config.clearance_tol)

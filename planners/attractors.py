@@ -152,6 +152,18 @@ def oppose_attractors(gpis, attractors, pad_normals, config: PlannerConfig):
     return attractors.at[k].set(jnp.where(found, point, attractors[k]))
 
 
+def project_to_simplex(v):
+    """Euclidean projection of ``v`` (n,) onto the probability simplex: ``max(v - theta, 0)`` with
+    ``theta = max_k (sum of the k largest entries - 1) / k`` (the sort-based rule of Held et al. 1974 /
+    Duchi et al. 2008 takes the k where the sorted entries stop exceeding that average, and there the
+    average is largest). Computed without a sort: entry i's candidate sums the entries >= v_i, an
+    (n, n) comparison, which fuses into one kernel on a GPU where a sort inside the planner's loop
+    could not (the hull solvers below call it every iteration)."""
+    at_least = (v[None, :] >= v[:, None]).astype(v.dtype)  # (i, j): v_j >= v_i
+    theta = jnp.max((at_least @ v - 1.0) / jnp.sum(at_least, axis=1))
+    return jnp.maximum(v - theta, 0.0)
+
+
 def min_norm_weights(vectors, iterations: int = 64, accelerated: bool = False):
     """Weights ``lambda`` (n,) on the simplex minimising ``|sum_i lambda_i v_i|`` for ``vectors`` (n, d):
     the nearest point of their convex hull to the origin (projected gradient, fixed iterations).
@@ -163,13 +175,7 @@ def min_norm_weights(vectors, iterations: int = 64, accelerated: bool = False):
     n = vectors.shape[0]
     gram = vectors @ vectors.T
 
-    def project(v):  # Euclidean projection onto the simplex (sort-based)
-        u = jnp.sort(v)[::-1]
-        css = jnp.cumsum(u) - 1.0
-        ranks = jnp.arange(1, n + 1, dtype=v.dtype)
-        rho = jnp.sum(u - css / ranks > 0)
-        theta = css[rho - 1] / rho.astype(v.dtype)
-        return jnp.maximum(v - theta, 0.0)
+    project = project_to_simplex
 
     weights = jnp.full((n,), 1.0 / n, vectors.dtype)
     if not accelerated:

@@ -137,6 +137,26 @@ def test_inactive_clearance_rows_leave_the_paper_step_unchanged(sphere_problem):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-9, atol=1e-12)  # float64 rounding only
 
 
+def test_simplex_projection_equals_the_sort_based_rule():
+    """The sort-free projection (planners.attractors.project_to_simplex) against the textbook sort rule
+    (Duchi et al. 2008) in float64, with ties, tiny and large entries, and one entry."""
+    def by_sorting(v):
+        u = np.sort(v)[::-1]
+        partial = np.cumsum(u) - 1.0
+        rho = np.sum(u - partial / np.arange(1, len(v) + 1) > 0)
+        return np.maximum(v - partial[rho - 1] / rho, 0.0)
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 4, 16, 40):
+        for trial in range(60):
+            v = rng.normal(size=n) * (0.01, 1.0, 10.0)[trial % 3]
+            if trial % 4 == 0:
+                v[: n // 2] = v[0]  # ties
+            projected = np.asarray(att.project_to_simplex(jnp.asarray(v)))
+            np.testing.assert_allclose(projected, by_sorting(v), rtol=0, atol=1e-12)
+            assert np.all(projected >= 0) and abs(projected.sum() - 1.0) < 1e-12
+
+
 def test_min_norm_weights_find_the_nearest_hull_point():
     rng = np.random.default_rng(1)
     for _ in range(20):

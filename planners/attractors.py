@@ -78,6 +78,8 @@ from .config import PlannerConfig
 from .ik import damped_pinv
 from .quality import primitive_wrenches
 
+HULL_UNROLL = 8  # hull solver iterations per XLA loop step: the same arithmetic, fewer GPU launches (min_norm_weights)
+
 
 def first_crossing(values_at, count: int, num_samples: int, bisection_steps: int, dtype):
     """First outside-to-inside sign change of ``l`` along ``count`` parametrised paths, t in [0, 1].
@@ -168,6 +170,10 @@ def min_norm_weights(vectors, iterations: int = 64, accelerated: bool = False):
     """Weights ``lambda`` (n,) on the simplex minimising ``|sum_i lambda_i v_i|`` for ``vectors`` (n, d):
     the nearest point of their convex hull to the origin (projected gradient, fixed iterations).
 
+    The fixed iterations run ``HULL_UNROLL`` to a loop step (``fori_loop(unroll=...)``): on the lent
+    H200 (allegro x teacan, 6,400 rows, 2026-12-25) a planning iteration took 4.10 instead of 4.65 ms
+    with 8; no change on the 2-core CPU.
+
     ``accelerated``: Nesterov momentum (FISTA) with the step ``1 / max_i sum_j |G_ij|`` (a bound on
     the Gram matrix's largest eigenvalue) instead of ``1 / trace G``: needed for the dozens of
     friction-cone wrenches of :func:`opposition_vectors`, where the plain step crawls.
@@ -180,7 +186,7 @@ def min_norm_weights(vectors, iterations: int = 64, accelerated: bool = False):
     weights = jnp.full((n,), 1.0 / n, vectors.dtype)
     if not accelerated:
         step = 1.0 / jnp.maximum(jnp.trace(gram), 1e-9)
-        return jax.lax.fori_loop(0, iterations, lambda _, w: project(w - step * (gram @ w)), weights)
+        return jax.lax.fori_loop(0, iterations, lambda _, w: project(w - step * (gram @ w)), weights, unroll=HULL_UNROLL)
     step = 1.0 / jnp.maximum(jnp.max(jnp.sum(jnp.abs(gram), axis=1)), 1e-9)
 
     def fista(_, carry):
@@ -189,7 +195,7 @@ def min_norm_weights(vectors, iterations: int = 64, accelerated: bool = False):
         t_next = 0.5 * (1.0 + jnp.sqrt(1.0 + 4.0 * t * t))
         return w_next, w_next + ((t - 1.0) / t_next) * (w_next - w), t_next
 
-    return jax.lax.fori_loop(0, iterations, fista, (weights, weights, jnp.ones((), vectors.dtype)))[0]
+    return jax.lax.fori_loop(0, iterations, fista, (weights, weights, jnp.ones((), vectors.dtype)), unroll=HULL_UNROLL)[0]
 
 
 def opposition_vectors(attractors, attractor_normals, centre, length, config: PlannerConfig):

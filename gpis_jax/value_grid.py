@@ -11,10 +11,12 @@ is the GP's own and only the choice of the point comes from the lattice.
 
 The lattice: ``resolution`` nodes per axis over the box of the surface training samples widened by
 ``margin_m`` on every side (normalised coordinates of Eq. 9; one shape for every object, so the
-lattices of objects stack like their GPIS). Trilinear interpolation of a C^2 field errs by at most
-``h^2 / 8`` times its largest second derivative along a cell (``h`` the node spacing): near a surface
-of curvature radius ``R`` that is about ``h^2 / (8 R)`` in metres, under 0.2 mm for ``h`` = 4.5 mm
-and ``R`` = 15 mm (``tests/test_value_grid.py`` measures it against the exact mean). Outside the box
+lattices of objects stack like their GPIS). Trilinear interpolation of a field with bounded second
+derivatives errs by at most ``h^2 / 8`` times the sum of its three second derivatives along the axes
+(``h`` the node spacing, ``(extent + 2 margin) / (resolution - 1)``: 3.4 mm for a 10 cm object): near a
+surface of curvature radii ``R1``, ``R2`` that is about ``h^2 / 8 (1/R1 + 1/R2)`` in metres, 0.2 mm for ``h``
+= 3.4 mm and ``R1 = R2`` = 15 mm (``tests/test_value_grid.py`` measures it against the exact mean: under
+0.5 mm, median under 0.1 mm, within 2 cm of the teacan). Outside the box
 a point gets the value at the nearest box point plus its distance beyond the box (normalised units,
 which is what ``l`` grows by per unit length near the surface), so points far from the object rank far.
 Frames and units: world points in metres in, ``l`` (dimensionless, normalised GP units) out.

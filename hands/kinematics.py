@@ -472,8 +472,8 @@ def _points_palm(pose: HandPose, body, offset):
 
 
 def points_world(pose: HandPose, body, offset):
-    """World positions (P, 3) of points fixed on bodies: ``body`` (P,) static ids, ``offset`` (P, 3) m
-    in the body frames (may be traced)."""
+    """World positions (P, 3) of points fixed on bodies: ``body`` (P,) ids (static numpy, or a JAX int array,
+    which may be traced), ``offset`` (P, 3) m in the body frames (may be traced)."""
     return pose.palm_pos + _points_palm(pose, body, offset) @ pose.palm_rot.T
 
 

@@ -161,8 +161,10 @@ def project_to_simplex(v):
     average is largest). Computed without a sort: entry i's candidate sums the entries >= v_i, an
     (n, n) comparison, which fuses into one kernel on a GPU where a sort inside the planner's loop
     could not (the hull solvers below call it every iteration)."""
-    at_least = (v[None, :] >= v[:, None]).astype(v.dtype)  # (i, j): v_j >= v_i
-    theta = jnp.max((at_least @ v - 1.0) / jnp.sum(at_least, axis=1))
+    at_least = v[None, :] >= v[:, None]  # (i, j): v_j >= v_i
+    # elementwise sums (no matrix product: exact whatever the matmul precision, and no 0 * inf)
+    top = jnp.sum(jnp.where(at_least, v[None, :], 0.0), axis=1)
+    theta = jnp.max((top - 1.0) / jnp.sum(at_least, axis=1).astype(v.dtype))
     return jnp.maximum(v - theta, 0.0)
 
 

@@ -202,9 +202,10 @@ def stack_problems(problems) -> Problem:
                               f"{first.hand.name!r}; stack the objects of one hand")
         if abstract_signature((problem.gpis, problem.surface_points, problem.object_points, problem.value_grid)) != signature:
             raise OptionError(f"stack_problems: problem {k}'s GPIS has {np.shape(problem.surface_points)[0]} surface "
-                              f"samples and {np.shape(problem.object_points)[0]} object points / another dtype than "
-                              f"problem 0's ({np.shape(first.surface_points)[0]}, {np.shape(first.object_points)[0]}); "
-                              "only problems of one training size and object-point count stack")
+                              f"samples and {np.shape(problem.object_points)[0]} object points / another dtype or "
+                              f"value lattice than problem 0's ({np.shape(first.surface_points)[0]}, "
+                              f"{np.shape(first.object_points)[0]}); only problems of one training size, object-point "
+                              "count and lattice (make_problem builds them alike) stack")
     stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves),
                                      *[(p.gpis, p.surface_points, p.object_points, p.value_grid) for p in problems])
     return first._replace(gpis=stacked[0], surface_points=stacked[1], object_points=stacked[2], value_grid=stacked[3])

@@ -345,9 +345,10 @@ def test_a_planning_step_traces_forward_kinematics_once(sphere_problem, sphere_g
     monkeypatch.undo()
 
     task = (problem.hand, problem.clearance_points, problem.spheres, problem.gpis)
-    shared = jax.jit(lambda s: clearance_rows(*task, s.palm_pos, s.palm_rot, s.q, config,
+    lattice = problem.value_grid  # as plan_step passes it
+    shared = jax.jit(lambda s: clearance_rows(*task, s.palm_pos, s.palm_rot, s.q, config, value_grid=lattice,
                                               pose=pose_hand(problem.hand, s.palm_pos, s.palm_rot, s.q)))(state)
-    alone = jax.jit(lambda s: clearance_rows(*task, s.palm_pos, s.palm_rot, s.q, config))(state)
+    alone = jax.jit(lambda s: clearance_rows(*task, s.palm_pos, s.palm_rot, s.q, config, value_grid=lattice))(state)
     assert np.any(np.asarray(alone.target) > 0)
     for got, expected in zip(shared, alone):
         np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)

@@ -107,7 +107,8 @@ def geom_clearance(geoms: LinkGeoms, data, points_palm) -> GeomClearance:
         rots = data.geom_xmat[ids]  # (Gk, 3, 3)
         offset = points_palm[None] - data.geom_xpos[ids][:, None, :]  # (Gk, M, 3)
         # x_local = R^T (x - c), as three broadcast products: elementwise work that fuses with the
-        # distance below (a batched 3 x 3 matrix product per geom ran ~10x slower on the CPU)
+        # distance below (with a batched 3 x 3 matrix product per geom this function took 27.7 instead of
+        # 12.3 ms for 256 poses x 13 geoms x 256 points on the 2-core CPU)
         local = sum(offset[:, :, i, None] * rots[:, None, i, :] for i in range(3))
         distance = jax.vmap(lambda size, x, kind=kind: geom_signed_distance(kind, size, x))(sizes, local)  # (Gk, M)
         pick = jnp.argmin(distance, axis=1)

@@ -183,17 +183,15 @@ def min_norm_weights(vectors, iterations: int = 64, accelerated: bool = False):
     n = vectors.shape[0]
     gram = vectors @ vectors.T
 
-    project = project_to_simplex
-
     weights = jnp.full((n,), 1.0 / n, vectors.dtype)
     if not accelerated:
         step = 1.0 / jnp.maximum(jnp.trace(gram), 1e-9)
-        return jax.lax.fori_loop(0, iterations, lambda _, w: project(w - step * (gram @ w)), weights, unroll=HULL_UNROLL)
+        return jax.lax.fori_loop(0, iterations, lambda _, w: project_to_simplex(w - step * (gram @ w)), weights, unroll=HULL_UNROLL)
     step = 1.0 / jnp.maximum(jnp.max(jnp.sum(jnp.abs(gram), axis=1)), 1e-9)
 
     def fista(_, carry):
         w, z, t = carry
-        w_next = project(z - step * (gram @ z))
+        w_next = project_to_simplex(z - step * (gram @ z))
         t_next = 0.5 * (1.0 + jnp.sqrt(1.0 + 4.0 * t * t))
         return w_next, w_next + ((t - 1.0) / t_next) * (w_next - w), t_next
 

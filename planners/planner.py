@@ -174,6 +174,16 @@ class Problem(NamedTuple):
     value_grid: ValueGrid | None = None
 
 
+# the fields of a Problem that belong to its object (stacked along a leading object axis by
+# stack_problems, picked by select_problem); every other field belongs to the hand and is shared
+OBJECT_FIELDS = ("gpis", "surface_points", "object_points", "value_grid")
+
+
+def _per_object(problem: Problem) -> dict:
+    """The object's fields of ``problem`` (:data:`OBJECT_FIELDS`), by name."""
+    return {name: getattr(problem, name) for name in OBJECT_FIELDS}
+
+
 def make_problem(hand, gpis: gp.GPIS, surface_points, dtype=jnp.float32, object_points=None) -> Problem:
     """A :class:`Problem` with every floating array (hand limits and axes, GPIS, samples) in ``dtype``;
     ``object_points`` (M, 3) world, m (None: none, the clearance task checks link points alone); the
@@ -186,29 +196,28 @@ def make_problem(hand, gpis: gp.GPIS, surface_points, dtype=jnp.float32, object_
 
 
 def stack_problems(problems) -> Problem:
-    """One *stacked* :class:`Problem` for several objects planned by the same hand: ``gpis`` and
-    ``surface_points`` gain a leading object axis (O, ...), the hand's parts are shared (taken from
-    the first; ``object_points`` stack too). Plan it with ``object_index`` (B,) naming each pose's object (:func:`plan`); the
+    """One *stacked* :class:`Problem` for several objects planned by the same hand: the object's fields
+    (:data:`OBJECT_FIELDS`: GPIS, surface samples, object points, value lattice) gain a leading object
+    axis (O, ...), the hand's parts are shared (taken from the first). Plan it with ``object_index`` (B,) naming each pose's object (:func:`plan`); the
     objects' GPIS must have the same training size (``[gpis] num_samples``) and dtype.
     """
     problems = list(problems)
     if not problems:
         raise OptionError("stack_problems: no problems to stack")
     first = problems[0]
-    signature = abstract_signature((first.gpis, first.surface_points, first.object_points, first.value_grid))
+    signature = abstract_signature(_per_object(first))
     for k, problem in enumerate(problems[1:], start=1):
         if problem.hand.name != first.hand.name:
             raise OptionError(f"stack_problems: problem {k} is for hand {problem.hand.name!r}, problem 0 for "
                               f"{first.hand.name!r}; stack the objects of one hand")
-        if abstract_signature((problem.gpis, problem.surface_points, problem.object_points, problem.value_grid)) != signature:
+        if abstract_signature(_per_object(problem)) != signature:
             raise OptionError(f"stack_problems: problem {k}'s GPIS has {np.shape(problem.surface_points)[0]} surface "
                               f"samples and {np.shape(problem.object_points)[0]} object points / another dtype or "
                               f"value lattice than problem 0's ({np.shape(first.surface_points)[0]}, "
                               f"{np.shape(first.object_points)[0]}); only problems of one training size, object-point "
                               "count and lattice (make_problem builds them alike) stack")
-    stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves),
-                                     *[(p.gpis, p.surface_points, p.object_points, p.value_grid) for p in problems])
-    return first._replace(gpis=stacked[0], surface_points=stacked[1], object_points=stacked[2], value_grid=stacked[3])
+    stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *[_per_object(p) for p in problems])
+    return first._replace(**stacked)
 
 
 def is_stacked(problem: Problem) -> bool:
@@ -218,9 +227,7 @@ def is_stacked(problem: Problem) -> bool:
 
 def select_problem(problem: Problem, k) -> Problem:
     """Object ``k`` (an int or a traced index) of a stacked problem, as a one-object :class:`Problem`."""
-    pick = lambda tree: jax.tree_util.tree_map(lambda leaf: leaf[k], tree)  # noqa: E731
-    return problem._replace(gpis=pick(problem.gpis), surface_points=problem.surface_points[k],
-                            object_points=problem.object_points[k], value_grid=pick(problem.value_grid))
+    return problem._replace(**jax.tree_util.tree_map(lambda leaf: leaf[k], _per_object(problem)))
 
 
 def _per_pose(function, problem: Problem, object_index):

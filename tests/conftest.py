@@ -1,6 +1,10 @@
-"""Test setup: float64 on for the derivative checks (float32 paths cast explicitly)."""
+"""Test setup: float64 on for the derivative checks (float32 paths cast explicitly); one JAX
+persistent compilation cache shared by the run's worker processes (a fresh temporary directory per
+run, removed at its end), so a program that several test files compile is compiled once."""
 
 import os
+import shutil
+import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -13,9 +17,32 @@ jax.config.update("jax_enable_x64", True)
 
 import pytest  # noqa: E402
 
-_COMPILES: list = []  # one entry per XLA backend compilation in this test process
+_COMPILES: list = []  # one entry per XLA program compiled or loaded from the shared cache in this test process
 jax.monitoring.register_event_duration_secs_listener(
     lambda name, seconds, **_: _COMPILES.append(seconds) if name == "/jax/core/compile/backend_compile_duration" else None)
+# a program served by the persistent cache counts too: "no recompile" means no new program at all,
+# not one that another test happened to compile first
+jax.monitoring.register_event_listener(
+    lambda name, **_: _COMPILES.append(0.0) if name == "/jax/compilation_cache/cache_hits" else None)
+
+_SHARED_CACHE = "GPIS_GRASP_TEST_XLA_CACHE"  # set by the controlling process, read by its workers
+
+
+def pytest_configure(config):
+    """The controlling process (or the only one, with ``-n 0``) makes the run's cache directory; the
+    workers it starts inherit its path through the environment. Every process points JAX at it."""
+    if not hasattr(config, "workerinput") and _SHARED_CACHE not in os.environ:
+        os.environ[_SHARED_CACHE] = config._gpis_grasp_xla_cache = tempfile.mkdtemp(prefix="gpis-grasp-tests-xla-")
+    jax.config.update("jax_compilation_cache_dir", os.environ[_SHARED_CACHE])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+
+
+def pytest_unconfigure(config):
+    path = getattr(config, "_gpis_grasp_xla_cache", None)
+    if path:
+        shutil.rmtree(path, ignore_errors=True)
+        os.environ.pop(_SHARED_CACHE, None)
 
 
 def _compiles_during(function, *args, **kwargs):

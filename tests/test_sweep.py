@@ -84,7 +84,7 @@ def test_baseline_contacts_are_first_surface_crossings_of_its_closing_paths():
 
     (On this grid the fixed palm grasps nothing, even at 60 deg: the two opposing fingers cannot reach
     the 4 cm sphere from the initial palm poses. The per-finger contacts are what it computes.)"""
-    config = Config(grid=GridConfig(num_azimuth=4, num_polar=4, up="polar"))  # the paper's grid
+    config = Config(grid=GridConfig(num_azimuth=4, num_polar=4, up="polar", attempts=1))  # the paper's grid, one start each
     config = config.replace(baseline=dataclasses.replace(config.baseline, approach="fixed", num_directions=64,
                                                          closing_steps=20))
     sweep = run_sweep("dora", "sphere", config, method="baseline", progress=False)

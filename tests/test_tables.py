@@ -1,4 +1,4 @@
-"""``gpis-grasp tables`` end to end on a tiny grid: every table, figure and per-run file is written."""
+"""``gpis-grasp tables``: the runs it makes, the tables, figures and per-run files it writes, on hand-made sweeps."""
 
 import json
 
@@ -7,27 +7,35 @@ import pytest
 from planners.cli import main
 
 
-@pytest.mark.slow
-def test_tables_command_writes_tables_and_figures(tmp_path, capsys):
+def test_tables_command_writes_tables_and_figures(hand_made_sweeps, tmp_path, capsys):
+    """The command's wiring, on hand-made sweeps (``hand_made_sweeps``; the planning of each method is
+    tested in tests/test_sweep.py, test_feasibility.py and test_baseline.py): which runs it makes, with
+    which configs, what it writes, and that it refuses to overwrite."""
     out = tmp_path / "tables"
-    argv = ["tables", "--poses", "4", "--max-steps", "40", "--object", "sphere", "--quiet", "--out", str(out)]
+    argv = ["tables", "--poses", "4", "--max-steps", "40", "--object", "box", "--quiet", "--out", str(out)]
     assert main(argv) == 0
+    assert sorted((hand, method) for hand, _, method, _ in hand_made_sweeps) == [
+        ("allegro", "attractor"), ("allegro", "attractor"), ("dora", "attractor"), ("dora", "attractor"), ("dora", "baseline")]
+    for _, object_spec, _, config in hand_made_sweeps:  # the command's options reach every run
+        assert object_spec == "box" and config.grid.num_azimuth * config.grid.num_polar == 4 and config.planner.max_steps == 40
     names = {p.name for p in out.iterdir()}
-    assert {"tables.md", "tables.json", "fig3_sphere.png", "fig8.png", "fig9.png", "fig10.png", "runs"} <= names
+    assert {"tables.md", "tables.json", "fig3_box.png", "fig8.png", "fig9.png", "fig10.png", "runs"} <= names
+    assert all((out / name).stat().st_size > 1000 for name in names if name.endswith(".png"))
     runs = {p.name for p in (out / "runs").iterdir()}
-    assert runs == {"dora_sphere_attractor_paper", "dora_sphere_attractor_improved", "allegro_sphere_attractor_paper",
-                    "allegro_sphere_attractor_improved", "dora_sphere_baseline"}
+    assert runs == {"dora_box_attractor_paper", "dora_box_attractor_improved", "allegro_box_attractor_paper",
+                    "allegro_box_attractor_improved", "dora_box_baseline"}
     payload = json.loads((out / "tables.json").read_text())
     assert set(payload["table1"]) == {"dora|paper", "dora|improved", "allegro|paper", "allegro|improved"}
     assert set(payload["table2"]) == {"baseline", "dora|paper", "dora|improved"}
     assert set(payload["table1_feasible"]) == set(payload["table1"])
-    for row in payload["table1"].values():
-        assert 0.0 <= row["sphere"] <= 1.0
-    # the paper's method really ran with the improvements off, the improved one with them on
-    paper_run = json.loads((out / "runs" / "dora_sphere_attractor_paper" / "results.json").read_text())
-    improved_run = json.loads((out / "runs" / "dora_sphere_attractor_improved" / "results.json").read_text())
-    assert paper_run["config"]["planner"]["collision_gain"] == 0.0
-    assert improved_run["config"]["planner"]["collision_gain"] > 0.0
+    # the hand-made dora planner runs are all feasible, allegro's and the baseline's none
+    assert payload["table1_feasible"]["dora|improved"]["box"] == 1.0 and payload["table1_feasible"]["allegro|paper"]["box"] == 0.0
+    assert payload["table2"]["baseline"]["box"] == 0.0
+    # the paper's method runs with the improvements off, the improved one with them on
+    paper_run = json.loads((out / "runs" / "dora_box_attractor_paper" / "results.json").read_text())
+    improved_run = json.loads((out / "runs" / "dora_box_attractor_improved" / "results.json").read_text())
+    assert paper_run["config"]["planner"]["collision_gain"] == 0.0 and paper_run["config"]["grid"]["attempts"] == 1
+    assert improved_run["config"]["planner"]["collision_gain"] > 0.0 and improved_run["config"]["grid"]["attempts"] > 1
     text = (out / "tables.md").read_text()
     assert "Table I" in text and "Table II" in text and "Table III" in text and "paper's method" in text
     assert main(argv) == 2  # refuses to overwrite
@@ -46,8 +54,8 @@ OLD_PER_RUN_HEADER = ("| hand | object | method | converged | feasible | mean qu
 
 @pytest.fixture()
 def hand_made_sweeps(monkeypatch):
-    """``run_sweep`` replaced by hand-made two-pose sweeps on the built-in box (planning is not under
-    test here, physics is): dora's planner runs pinch the box at pose 0 (the grasp of
+    """``run_sweep`` replaced by hand-made two-pose sweeps on the built-in box, with a real GPIS of it
+    (planning is not under test here, the tables and physics are): dora's planner runs pinch the box at pose 0 (the grasp of
     tests/test_validate.py) and stand 20 cm away at pose 1, both marked feasible; allegro's runs and
     the baseline have no feasible grasp."""
     import numpy as np
@@ -59,13 +67,17 @@ def hand_made_sweeps(monkeypatch):
     from planners.result import GraspResult, result_rates
     from planners.sweep import Sweep
 
+    from gpis_jax import gpis as gp
+
     source = load_object("box")
-    surface = np.asarray(sample_surface(source, count=60, seed=0).points)
+    samples = sample_surface(source, count=60, seed=0)
+    surface = np.asarray(samples.points)
+    model, _ = gp.fit(samples.points, samples.normals)  # Figs. 8-10 trace a plan on it
     centre = np.asarray(source.mesh.bounds.mean(0))
     calls = []
 
     def run_sweep(hand_spec, object_spec, config, *, method="attractor", progress=True):
-        calls.append((hand_spec, object_spec, method))
+        calls.append((hand_spec, object_spec, method, config))
         hand = load_hand(hand_spec)
         count, n, dof = 2, hand.n_fingers, hand.dof
         shapes = {"palm_pos": (count, 3), "palm_rot": (count, 3, 3), "q": (count, dof), "position_error": (count, n),
@@ -92,7 +104,7 @@ def hand_made_sweeps(monkeypatch):
                    "timing": {"us_per_pose_step_amortised": 1.0, "wall_s_plan_without_compile": 0.5, "compile_s": 2.0},
                    "device": "cpu:hand-made", "config": config.to_dict()}
         grid = PalmGrid(result.palm_pos, result.palm_rot, np.array([0.0, np.pi]), np.zeros(count), np.full(count, 0.2))
-        return Sweep(summary=summary, result=result, grid=grid, gpis=None, hand=hand, surface_points=surface)
+        return Sweep(summary=summary, result=result, grid=grid, gpis=model, hand=hand, surface_points=surface)
 
     monkeypatch.setattr(tables, "run_sweep", run_sweep)
     return calls

@@ -356,10 +356,11 @@ def test_mug_fits_within_10_deg_at_150_samples_with_thickness_normal_targets(fil
 
 
 def test_fidelity_guard_is_written_into_results_json(files, tmp_path):
-    # the same grid and step cap as tests/test_sweep.py's small sweep: one planner compilation
+    # the same grid and step cap as tests/test_sweep.py's small sweep: one planner compilation; one attempt
+    # (the guard is under test, and on the bowl every one of 16 attempts would plan)
     out = tmp_path / "sweep"
     argv = ["sweep", "--hand", "dora", "--object", str(files["bowl", "clean"]), "--poses", "9", "--max-steps", "60",
-            "--quiet", "--out", str(out)]
+            "--attempts", "1", "--quiet", "--out", str(out)]
     with pytest.warns(UserWarning, match="--samples 150"):
         assert main(argv) == 0
     summary = json.loads((out / "results.json").read_text())

@@ -67,8 +67,8 @@ def test_cli_plans_and_draws_without_gl(no_gl_env, tmp_path):
     pixels = matplotlib.image.imread(tmp_path / "dora.png")
     assert pixels.std() > 0.01  # not blank
 
-    swept = _run(["sweep", "--hand", "dora", "--object", "sphere", "--poses", "4", "--max-steps", "20", "--quiet",
-                  "--out", str(tmp_path / "sweep")], no_gl_env, tmp_path)
+    swept = _run(["sweep", "--hand", "dora", "--object", "sphere", "--poses", "4", "--attempts", "1", "--max-steps", "20",
+                  "--quiet", "--out", str(tmp_path / "sweep")], no_gl_env, tmp_path)
     assert swept.returncode == 0, swept.stderr[-2000:]
     assert (tmp_path / "sweep" / "results.json").exists()
     assert np.load(tmp_path / "sweep" / "grasps.npz")["q"].shape[0] == 4

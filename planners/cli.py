@@ -60,18 +60,24 @@ def enable_compilation_cache() -> str | None:
     program cache (:func:`program_cache_dir`, ``planners.program_cache``), so that it need not trace
     the planning loop and initial states again either. Returns the compilation cache directory, or
     None when turned off (:func:`compilation_cache_dir`)."""
-    import jax
-
     from .program_cache import set_directory
 
     path = compilation_cache_dir()
     set_directory(program_cache_dir())
     if path is None:
         return None
-    jax.config.update("jax_compilation_cache_dir", path)
+    use_compilation_cache(path)
+    return path
+
+
+def use_compilation_cache(path: str) -> None:
+    """Point JAX's persistent compilation cache of this process at ``path``, storing every compilation
+    however quick or small (the CLI's cache, :func:`enable_compilation_cache`; the test suite's)."""
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
-    return path
 
 
 def _add_common(parser):

@@ -33,9 +33,9 @@ def pytest_configure(config):
     workers it starts inherit its path through the environment. Every process points JAX at it."""
     if not hasattr(config, "workerinput") and _SHARED_CACHE not in os.environ:
         os.environ[_SHARED_CACHE] = config._gpis_grasp_xla_cache = tempfile.mkdtemp(prefix="gpis-grasp-tests-xla-")
-    jax.config.update("jax_compilation_cache_dir", os.environ[_SHARED_CACHE])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    from planners.cli import use_compilation_cache
+
+    use_compilation_cache(os.environ[_SHARED_CACHE])
 
 
 def pytest_unconfigure(config):

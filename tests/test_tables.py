@@ -60,14 +60,13 @@ def hand_made_sweeps(monkeypatch):
     the baseline have no feasible grasp."""
     import numpy as np
 
+    from gpis_jax import gpis as gp
     from gpis_jax.objects import load_object, sample_surface
     from hands.kinematics import load_hand
     from planners import tables
     from planners.grid import PalmGrid
     from planners.result import GraspResult, result_rates
     from planners.sweep import Sweep
-
-    from gpis_jax import gpis as gp
 
     source = load_object("box")
     samples = sample_surface(source, count=60, seed=0)
